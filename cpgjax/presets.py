@@ -1,0 +1,80 @@
+"""The paper's 3-oscillator CPG, Pina Filho & Dutra eqs. (17)-(22) with Tables 1 and 2.
+
+Oscillators, in order: ``theta3`` (knee of one leg, ratio 2), ``theta9`` (hip, ratio 1),
+``theta12`` (knee of the other leg, ratio 2). Angles in degrees, omega = 1 rad/s by default.
+Table 2 gives one target set per half of the hip cycle; the first (``0 < omega t <= pi``) is where
+the hip velocity of ``theta9 = A9 cos(omega t)`` is negative, so the CPG is a
+:class:`~cpgjax.network.SwitchedNetwork` scheduled by the sign of the hip velocity.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .design import DesignSpec, SwitchedSpec, design
+from .network import SwitchedNetwork
+
+__all__ = ["PAPER_NAMES", "TABLE_1", "TABLE_2", "paper_cpg", "paper_cpg_spec", "paper_initial_state"]
+
+PAPER_NAMES = ("theta3", "theta9", "theta12")
+HIP = 1
+
+#: Table 1: couplings, eps and delta.
+TABLE_1 = {
+    "c3_9": 0.001,
+    "c9_3": 0.001,
+    "c3_12": 0.1,
+    "c12_3": 0.1,
+    "c9_12": 0.001,
+    "c12_9": 0.001,
+    "eps": (0.01, 0.1, 0.01),
+    "delta": (0.01, 0.1, 0.01),
+}
+
+#: Table 2: amplitudes and offsets (degrees) per half of the hip cycle, order theta3, theta9, theta12.
+TABLE_2 = {
+    "half_1": {"amplitude": (-29.0, 50.0, 10.0), "offset": (32.0, 0.0, -13.0)},
+    "half_2": {"amplitude": (-10.0, 50.0, 29.0), "offset": (13.0, 0.0, -32.0)},
+}
+
+
+def _couplings(table: dict) -> tuple:
+    c_velocity = jnp.asarray([[0, 0, table["c3_12"]], [0, 0, 0], [table["c12_3"], 0, 0]])
+    c_product = jnp.asarray(
+        [[0, table["c3_9"], 0], [table["c9_3"], 0, table["c9_12"]], [0, table["c12_9"], 0]]
+    )
+    return c_velocity, c_product
+
+
+def paper_cpg_spec(omega: float = 1.0, table_1: dict = TABLE_1, table_2: dict = TABLE_2) -> SwitchedSpec:
+    """The design targets of the paper's CPG: eqs. (20)-(22) with Tables 1-2 at ``omega`` rad/s."""
+    c_velocity, c_product = _couplings(table_1)
+
+    def half(key: str) -> DesignSpec:
+        return DesignSpec(
+            amplitude=table_2[key]["amplitude"],
+            offset=table_2[key]["offset"],
+            eps=table_1["eps"],
+            delta=table_1["delta"],
+            ratio=(2, 1, 2),
+            omega=omega,
+            c_velocity=c_velocity,
+            c_product=c_product,
+            names=PAPER_NAMES,
+            unit="deg",
+        )
+
+    return SwitchedSpec(negative=half("half_1"), positive=half("half_2"), signal_index=HIP)
+
+
+def paper_cpg(omega: float = 1.0) -> SwitchedNetwork:
+    """The paper's switched 3-oscillator CPG (eqs. 17-19), designed by harmonic balance."""
+    return design(paper_cpg_spec(omega))
+
+
+def paper_initial_state() -> jnp.ndarray:
+    """The target state at ``omega t = 0`` (eqs. 20-22, first half of Table 2), shape ``(2, 3)``:
+    theta = (3, 50, -3) deg and zero velocities, for every omega."""
+    half = TABLE_2["half_1"]
+    theta = jnp.asarray(half["offset"]) + jnp.asarray(half["amplitude"])
+    return jnp.stack([theta, jnp.zeros_like(theta)])
