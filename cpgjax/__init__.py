@@ -1,7 +1,6 @@
 """cpgjax: central pattern generators of coupled nonlinear oscillators, in JAX."""
 
 from . import design, network, oscillators, presets
-from . import simulate as _simulate_module
 from .design import DesignSpec, SwitchedSpec, balance, paper_design, retune
 from .network import HybridNetwork, SwitchedNetwork, convert_units, vector_field
 from .presets import paper_cpg, paper_cpg_spec, paper_initial_state

@@ -306,9 +306,7 @@ def retune(
             _replace(half, omega, amplitudes, lambda v, i=i: v[i] if isinstance(v, tuple) else v)
             for i, half in enumerate((spec.negative, spec.positive))
         ]
-        spec = SwitchedSpec(
-            negative=halves[0], positive=halves[1], signal_index=spec.signal_index, signal=spec.signal
-        )
+        spec = SwitchedSpec(negative=halves[0], positive=halves[1], signal_index=spec.signal_index, signal=spec.signal)
     else:
         spec = _replace(spec, omega, amplitudes, lambda v: v)
     return design(spec)
@@ -346,9 +344,7 @@ def paper_design(
         ("theta3", "delta", d3), ("theta9", "delta", d9), ("theta12", "delta", d12),
     ]:  # fmt: skip
         if value == 0:
-            raise ValueError(
-                f"paper_design: oscillator {name!r} has {quantity} = 0; eqs. (23)-(31) divide by it"
-            )
+            raise ValueError(f"paper_design: oscillator {name!r} has {quantity} = 0; eqs. (23)-(31) divide by it")
     w = omega
     p3 = (4 * c3_12 * (A3 - A12) + 4 * A3 * (e3 + d3) + A9**2 * c3_9) / (4 * A3**3 * e3)  # eq. (23)
     p9 = 1 / A9**2 + d9 / (A9**2 * e9)  # eq. (26)
@@ -389,9 +385,7 @@ def target_trajectory(spec: DesignSpec | SwitchedSpec, t: ArrayLike) -> Array:
     lead = spec.negative
     i = spec.signal_index
     if spec.signal != "velocity" or lead.ratio[i] != 1:
-        raise ValueError(
-            "target_trajectory: switched targets need a velocity signal on a fundamental oscillator"
-        )
+        raise ValueError("target_trajectory: switched targets need a velocity signal on a fundamental oscillator")
     arg = lead.omega * t + lead.phase[i]
     velocity_sign = -lead.amplitude[i] * jnp.sin(arg)
     return jnp.where((velocity_sign < 0)[..., None], one(spec.negative), one(spec.positive))

@@ -140,9 +140,7 @@ class SwitchedNetwork(eqx.Module):
         if a.batch_shape != b.batch_shape:
             raise ValueError(f"SwitchedNetwork: batch shapes differ: {a.batch_shape} and {b.batch_shape}")
         if not 0 <= self.signal_index < a.n:
-            raise ValueError(
-                f"SwitchedNetwork: signal_index={self.signal_index} is not an oscillator of {a.names}"
-            )
+            raise ValueError(f"SwitchedNetwork: signal_index={self.signal_index} is not an oscillator of {a.names}")
         if self.signal not in ("velocity", "angle"):
             raise ValueError(f"SwitchedNetwork: signal must be 'velocity' or 'angle', got {self.signal!r}")
 

@@ -40,9 +40,7 @@ TABLE_2 = {
 
 def _couplings(table: dict) -> tuple:
     c_velocity = jnp.asarray([[0, 0, table["c3_12"]], [0, 0, 0], [table["c12_3"], 0, 0]])
-    c_product = jnp.asarray(
-        [[0, table["c3_9"], 0], [table["c9_3"], 0, table["c9_12"]], [0, table["c12_9"], 0]]
-    )
+    c_product = jnp.asarray([[0, table["c3_9"], 0], [table["c9_3"], 0, table["c9_12"]], [0, table["c12_9"], 0]])
     return c_velocity, c_product
 
 

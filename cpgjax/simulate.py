@@ -181,15 +181,14 @@ def integrate_fixed(
     """Fixed-step RK4 (:func:`network_step`) in ``lax.scan``: ``n_steps`` steps of ``dt`` seconds.
 
     ``y0`` is one state ``(2, n)``. (:func:`simulate` also passes lanes-last batches ``(2, n, L)``
-    with lanes-last parameters; the step is written to broadcast over that trailing axis.) Saves ``y0`` and every ``save_every``-th state (default: only the last), so ``ys`` has shape
+    with lanes-last parameters; the step is written to broadcast over that trailing axis.)
+    Saves ``y0`` and every ``save_every``-th state (default: only the last), so ``ys`` has shape
     ``(1 + n_steps // save_every,) + y0.shape``. Once the state leaves ``diverge_bound`` or turns
     non-finite, the lane stops updating and later saves are NaN. Returns ``(ts, ys, healthy)``.
     """
     save_every = n_steps if save_every is None else int(save_every)
     if n_steps < 1 or save_every < 1 or n_steps % save_every:
-        raise ValueError(
-            f"integrate_fixed: n_steps={n_steps} must be a positive multiple of save_every={save_every}"
-        )
+        raise ValueError(f"integrate_fixed: n_steps={n_steps} must be a positive multiple of save_every={save_every}")
     dt = jnp.asarray(dt, y0.dtype)
     t0 = jnp.asarray(t0, y0.dtype)
 
@@ -324,9 +323,7 @@ def _solve_switched(network: SwitchedNetwork, y0: Array, ts: Array, cfg: _Config
             t1=t1,
             y0=y,
             args=(network.select(mode), sign, cfg.diverge_bound, network),
-            saveat=diffrax.SaveAt(
-                subs=(diffrax.SubSaveAt(ts=jnp.clip(ts, t, t1)), diffrax.SubSaveAt(t1=True))
-            ),
+            saveat=diffrax.SaveAt(subs=(diffrax.SubSaveAt(ts=jnp.clip(ts, t, t1)), diffrax.SubSaveAt(t1=True))),
             event=event,
             **kwargs,
         )
@@ -355,9 +352,7 @@ def _solve_switched(network: SwitchedNetwork, y0: Array, ts: Array, cfg: _Config
         jnp.asarray(Status.SUCCESS, jnp.int32),
     )
     _, _, _, buf, steps, switches, status = jax.lax.while_loop(cond, body, carry)
-    status = jnp.where(
-        (status == Status.SUCCESS) & (switches > cfg.max_switches), Status.SWITCH_LIMIT, status
-    )
+    status = jnp.where((status == Status.SUCCESS) & (switches > cfg.max_switches), Status.SWITCH_LIMIT, status)
     buf = jnp.where(status == Status.SUCCESS, buf, jnp.nan)
     return buf, status.astype(jnp.int32), steps, switches
 
@@ -487,9 +482,7 @@ def simulate(
     if solver not in (*_SOLVERS, "rk4"):
         raise ValueError(f"simulate: solver must be one of {(*_SOLVERS, 'rk4')}, got {solver!r}")
     if not isinstance(network, (HybridNetwork, SwitchedNetwork)):
-        raise ValueError(
-            f"simulate: network must be a HybridNetwork or SwitchedNetwork, got {type(network).__name__}"
-        )
+        raise ValueError(f"simulate: network must be a HybridNetwork or SwitchedNetwork, got {type(network).__name__}")
     t0, t1 = float(t0), float(t1)
     if not t1 > t0:
         raise ValueError(f"simulate: t1={t1} must be greater than t0={t0}")
@@ -533,9 +526,7 @@ def simulate(
         n_steps=n_steps,
     )
     ts_arr = jnp.asarray(np.array([t1]) if ts_np is None else ts_np)
-    ys, status, steps, switches = _run(
-        _cast(network, dtype), y0, ts_arr, cfg, network_batched, states_batched
-    )
+    ys, status, steps, switches = _run(_cast(network, dtype), y0, ts_arr, cfg, network_batched, states_batched)
     result = Trajectory(
         ts=ts_arr,
         ys=ys,
