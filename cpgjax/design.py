@@ -377,8 +377,11 @@ def target_trajectory(spec: DesignSpec | SwitchedSpec, t: ArrayLike) -> Array:
     t = jnp.asarray(t, dtype=float)
 
     def one(s: DesignSpec) -> Array:
-        arg = np.asarray(s.ratio, dtype=float) * s.omega * t[..., None] + s.phase
-        return s.offset + s.amplitude * jnp.cos(arg)
+        def row(v):  # (n,) -> (1, ..., 1, n) against t[..., None]
+            return jnp.reshape(v, (1,) * t.ndim + v.shape)
+
+        arg = t[..., None] * row(np.asarray(s.ratio, dtype=float) * s.omega) + row(s.phase)
+        return row(s.offset) + row(s.amplitude) * jnp.cos(arg)
 
     if isinstance(spec, DesignSpec):
         return one(spec)

@@ -1,0 +1,252 @@
+"""simulate(): solvers, switching, batching, per-lane status, dtypes, jit/grad and bad input."""
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import cpgjax as cj
+from cpgjax.simulate import Status
+
+T = 2 * math.pi  # one hip cycle of the preset at omega = 1 rad/s
+
+
+@pytest.fixture(scope="module")
+def net():
+    return cj.paper_cpg()
+
+
+@pytest.fixture(scope="module")
+def cycle_states(net):
+    """200 states of the preset's steady-state cycle, (200, 2, 3)."""
+    run = cj.simulate(net, cj.paper_initial_state(), t1=30 * T, ts=np.linspace(29 * T, 30 * T, 200, endpoint=False))
+    return np.asarray(run.ys)
+
+
+def _linear(n=2, eps=0.3):
+    """A network of uncoupled oscillators without nonlinearity: x'' = (eps + delta) x' - x."""
+    z = jnp.zeros(n)
+    return cj.HybridNetwork(eps=jnp.full(n, eps), p=z, delta=z, q=z, Omega=jnp.ones(n), offset=z)
+
+
+def test_linear_network_matches_closed_form(x64):
+    # x'' - 2 a x' + x = 0 with a = eps / 2: x = exp(a t) (cos(w t) - (a / w) sin(w t)) from x = 1, x' = 0
+    a, w = 0.15, math.sqrt(1 - 0.15**2)
+    ts = np.linspace(0, 10, 41)
+    run = cj.simulate(_linear(1), np.array([[1.0], [0.0]]), t1=10.0, ts=ts, rtol=1e-10, atol=1e-10, dtype="float64")
+    exact = np.exp(a * ts) * (np.cos(w * ts) - (a / w) * np.sin(w * ts))
+    assert np.max(np.abs(np.asarray(run.theta[:, 0]) - exact)) < 1e-7
+
+
+def test_adaptive_switched_batch_of_10000_all_succeed(net, cycle_states):
+    """The issue's robustness requirement: 10,000 states drawn around the cycle, adaptive steps."""
+    rng = np.random.default_rng(1)
+    y0 = cycle_states[rng.integers(0, 200, 10_000)]
+    y0 = y0 * (1 + 0.1 * rng.standard_normal(y0.shape)) + rng.normal(0.0, 2.0, y0.shape)
+    run = cj.simulate(net, y0, t1=4 * T)
+    assert run.status.shape == (10_000,)
+    assert np.all(np.asarray(run.status) == Status.SUCCESS)
+    assert np.all(np.isfinite(np.asarray(run.ys)))
+    # two switches per hip cycle: the event location neither misses nor repeats them
+    switches = np.asarray(run.num_switches)
+    assert 6 <= switches.min() and switches.max() <= 10
+
+
+def test_event_located_switching_matches_dense_fixed_steps(x64, net):
+    """The adaptive hybrid-system solve and the fixed-step RK4 with located switches are two
+    independent treatments of the discontinuity; both converge to the same trajectory."""
+    ts = np.linspace(0, 5 * T, 21)
+    adaptive = cj.simulate(net, cj.paper_initial_state(), t1=5 * T, ts=ts, rtol=1e-11, atol=1e-11, dtype="float64")
+    fixed = cj.simulate(net, cj.paper_initial_state(), t1=5 * T, ts=ts, solver="rk4", dt0=T / 1600, dtype="float64")
+    assert np.max(np.abs(np.asarray(adaptive.theta) - np.asarray(fixed.theta))) < 1e-6
+
+
+def test_rk4_switched_is_fourth_order(x64, net, cycle_states):
+    """Locating the switch keeps RK4 fourth order; stepping across the discontinuity would not."""
+    y0 = cycle_states[37]
+    ts = np.linspace(0, 4 * T, 9)
+    ref = cj.simulate(net, y0, t1=4 * T, ts=ts, solver="dopri8", rtol=1e-12, atol=1e-12, dtype="float64")
+    errors = []
+    for per_cycle in (100, 200, 400):
+        run = cj.simulate(net, y0, t1=4 * T, ts=ts, solver="rk4", dt0=T / per_cycle, dtype="float64")
+        errors.append(np.max(np.abs(np.asarray(run.theta) - np.asarray(ref.theta))))
+    ratios = np.array(errors[:-1]) / np.array(errors[1:])
+    assert np.all(ratios > 10), (errors, ratios)  # 16 for a fourth-order method
+    assert errors[0] < 0.01  # degrees, at 100 steps per hip cycle
+
+
+def test_naive_rk4_across_the_switch_is_worse(x64, net, cycle_states):
+    """The reason for the located switch: a plain RK4 step of the discontinuous field."""
+    y0 = jnp.asarray(cycle_states[37])
+    dt, n = T / 100, 400
+    ref = cj.simulate(net, y0, t1=n * dt, solver="dopri8", rtol=1e-12, atol=1e-12, dtype="float64")
+    naive = y0
+    for i in range(n):
+        naive = cj.rk4_step(cj.vector_field, i * dt, naive, dt, net)
+    located = cj.simulate(net, y0, t1=n * dt, solver="rk4", dt0=dt, dtype="float64")
+    err_naive = np.max(np.abs(np.asarray(naive) - np.asarray(ref.ys[-1])))
+    err_located = np.max(np.abs(np.asarray(located.ys[-1]) - np.asarray(ref.ys[-1])))
+    assert err_located < err_naive / 20
+
+
+def test_network_step_embeds_in_a_scan(net, cycle_states):
+    """The step that other loops (MJX) embed gives simulate's fixed-step trajectory."""
+    dt = T / 100
+    y0 = jnp.asarray(cycle_states[5])
+
+    def body(y, i):
+        return cj.network_step(net, i * dt, y, dt), None
+
+    y_scan, _ = jax.lax.scan(body, y0, jnp.arange(300))
+    run = cj.simulate(net, y0, t1=300 * dt, solver="rk4", dt0=dt)
+    np.testing.assert_allclose(np.asarray(y_scan), np.asarray(run.ys[-1]), atol=2e-3)
+
+
+@pytest.mark.parametrize("solver", ["tsit5", "rk4"])
+def test_batch_equals_python_loop(net, cycle_states, solver):
+    y0 = cycle_states[::50]
+    kwargs = dict(t1=2 * T, ts=np.linspace(0, 2 * T, 9), solver=solver, dt0=T / 100 if solver == "rk4" else None)
+    batch = cj.simulate(net, y0, **kwargs)
+    for i in range(len(y0)):
+        single = cj.simulate(net, y0[i], **kwargs)
+        np.testing.assert_allclose(np.asarray(batch.ys[i]), np.asarray(single.ys), atol=2e-3)
+
+
+@pytest.mark.parametrize("solver", ["tsit5", "rk4"])
+def test_batch_of_parameter_sets(solver):
+    """A leading axis on the network's parameters: one network per lane, states shared or not."""
+    spec = cj.paper_cpg_spec()
+    omegas = [0.8, 1.0, 1.25]
+    nets = [cj.retune(spec, omega=w) for w in omegas]
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *nets)
+    kwargs = dict(t1=2 * T, solver=solver, dt0=T / 200 if solver == "rk4" else None)
+    y0 = cj.paper_initial_state()
+    shared = cj.simulate(stacked, y0, **kwargs)
+    per_lane = cj.simulate(stacked, jnp.stack([y0] * 3), **kwargs)
+    for i, one in enumerate(nets):
+        single = cj.simulate(one, y0, **kwargs)
+        np.testing.assert_allclose(np.asarray(shared.ys[i]), np.asarray(single.ys), atol=2e-3)
+        np.testing.assert_allclose(np.asarray(per_lane.ys[i]), np.asarray(single.ys), atol=2e-3)
+
+
+@pytest.mark.parametrize("solver", ["tsit5", "rk4"])
+def test_diverging_lane_is_flagged_and_spares_the_others(solver):
+    unstable = _linear(2, eps=0.3)
+    stable = _linear(2, eps=-0.3)
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), unstable, stable)
+    y0 = jnp.ones((2, 2, 2))
+    kwargs = dict(t1=60.0, ts=np.linspace(0, 60.0, 13), diverge_bound=1e3, solver=solver)
+    if solver == "rk4":
+        kwargs["dt0"] = 0.05
+    run = cj.simulate(both, y0, **kwargs)
+    assert list(np.asarray(run.status)) == [Status.DIVERGED, Status.SUCCESS]
+    assert np.all(np.isnan(np.asarray(run.ys[0, -1])))  # flagged, and its later values are NaN
+    single = cj.simulate(stable, y0[1], **kwargs)
+    np.testing.assert_allclose(np.asarray(run.ys[1]), np.asarray(single.ys), rtol=1e-4, atol=1e-6)
+    with pytest.raises(cj.SimulationError, match="DIVERGED"):
+        cj.simulate(unstable, y0[0], **kwargs)
+
+
+def test_out_of_steps_and_switch_limit_are_reported(net, cycle_states):
+    y0 = cycle_states[:3]
+    run = cj.simulate(net, y0, t1=10 * T, max_steps=20)
+    assert np.all(np.asarray(run.status) == Status.MAX_STEPS)
+    run = cj.simulate(net, y0, t1=10 * T, max_switches=5)
+    assert np.all(np.asarray(run.status) == Status.SWITCH_LIMIT)
+    with pytest.raises(cj.SimulationError, match="MAX_STEPS"):
+        cj.simulate(net, y0[0], t1=10 * T, max_steps=20)
+    quiet = cj.simulate(net, y0[0], t1=10 * T, max_steps=20, throw=False)
+    assert int(quiet.status) == Status.MAX_STEPS
+
+
+def test_constant_step_diffrax_solver_on_the_switched_preset(net):
+    run = cj.simulate(net, cj.paper_initial_state(), t1=3 * T, solver="dopri5", adaptive=False, dt0=T / 200)
+    ref = cj.simulate(net, cj.paper_initial_state(), t1=3 * T, rtol=1e-8, atol=1e-8)
+    assert np.max(np.abs(np.asarray(run.ys) - np.asarray(ref.ys))) < 1e-2
+
+
+def test_dtypes(net):
+    y0 = cj.paper_initial_state()
+    assert cj.simulate(net, y0, t1=T).ys.dtype == jnp.float32
+    with pytest.raises(ValueError, match="jax_enable_x64"):
+        cj.simulate(net, y0, t1=T, dtype="float64")
+    with jax.enable_x64(True):
+        assert cj.simulate(net, y0, t1=T, dtype="float64").ys.dtype == jnp.float64
+        assert cj.simulate(net, y0, t1=T, solver="rk4", dt0=T / 50, dtype="float64").ys.dtype == jnp.float64
+
+
+def test_jit_and_vmap_of_simulate(net, cycle_states):
+    f = jax.jit(lambda y: cj.simulate(net, y, t1=T, throw=False).ys)
+    g = jax.vmap(lambda y: cj.simulate(net, y, t1=T, solver="rk4", dt0=T / 100, throw=False).ys)
+    y0 = jnp.asarray(cycle_states[:4])
+    direct = cj.simulate(net, y0, t1=T).ys
+    np.testing.assert_allclose(np.asarray(jax.vmap(f)(y0)), np.asarray(direct), atol=1e-3)
+    np.testing.assert_allclose(np.asarray(g(y0)), np.asarray(direct), atol=1e-2)
+
+
+@pytest.mark.parametrize(
+    ("switched", "kw"),
+    [(False, dict(rtol=1e-10, atol=1e-10)), (True, dict(solver="rk4", dt0=T / 400))],
+    ids=["adaptive-smooth", "rk4-switched"],
+)
+def test_gradients_against_finite_differences(x64, net, cycle_states, switched, kw):
+    """Reverse mode through the adaptive smooth solve and through the switched fixed-step solve
+    (whose located switch makes the switching-time sensitivity part of the gradient)."""
+    y0 = jnp.asarray(cycle_states[11], jnp.float64)
+    net = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if eqx.is_inexact_array(x) else x, net)
+    network = net if switched else net.negative
+    hip_eps = (lambda m: m.negative.eps) if switched else (lambda m: m.eps)
+
+    def final_hip(m, y):
+        return cj.simulate(m, y, t1=T, dtype="float64", **kw).ys[-1, 0, 1]
+
+    h = 1e-5
+    grad_y = jax.grad(lambda y: final_hip(network, y))(y0)
+    e = jnp.zeros_like(y0).at[0, 0].set(h)
+    fd = (final_hip(network, y0 + e) - final_hip(network, y0 - e)) / (2 * h)
+    assert abs(float(grad_y[0, 0]) - float(fd)) < 1e-4 * max(1.0, abs(float(fd)))
+
+    grad_eps = hip_eps(eqx.filter_grad(lambda m: final_hip(m, y0))(network))[1]
+
+    def bumped(d):
+        return eqx.tree_at(hip_eps, network, hip_eps(network).at[1].add(d))
+
+    fd = (final_hip(bumped(h), y0) - final_hip(bumped(-h), y0)) / (2 * h)
+    assert abs(float(grad_eps) - float(fd)) < 1e-4 * max(1.0, abs(float(fd)))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(y0=np.zeros((3, 3))), "y0 has shape"),
+        (dict(y0=np.zeros((4, 2, 3, 1))), "y0 has shape"),
+        (dict(t1=0.0), "t1=0.0 must be greater"),
+        (dict(ts=np.array([0.0, 2 * T])), "within"),
+        (dict(ts=np.array([1.0, 0.5])), "increase"),
+        (dict(solver="euler"), "solver must be one of"),
+        (dict(dtype="float16"), "dtype must be"),
+        (dict(solver="rk4"), "needs a step dt0"),
+        (dict(solver="rk4", dt0=0.3), "whole number of steps"),
+        (dict(solver="rk4", dt0=T / 100, ts=np.linspace(0, T, 7)), "multiple of dt0"),
+        (dict(adaptive=False), "constant steps need dt0"),
+        (dict(rtol=0.0), "rtol and atol"),
+    ],
+)
+def test_bad_input_names_the_value(net, kwargs, match):
+    args = dict(y0=cj.paper_initial_state(), t1=T)
+    args.update(kwargs)
+    y0 = args.pop("y0")
+    with pytest.raises(ValueError, match=match):
+        cj.simulate(net, y0, **args)
+
+
+def test_batch_size_mismatch_and_bad_network(net):
+    spec = cj.paper_cpg_spec()
+    two = jax.tree.map(lambda *xs: jnp.stack(xs), cj.retune(spec, omega=1.0), cj.retune(spec, omega=1.1))
+    with pytest.raises(ValueError, match="3 initial states for a batch of 2 networks"):
+        cj.simulate(two, jnp.stack([cj.paper_initial_state()] * 3), t1=T)
+    with pytest.raises(ValueError, match="network must be"):
+        cj.simulate({"eps": 1.0}, cj.paper_initial_state(), t1=T)
