@@ -1,15 +1,35 @@
 """cpgjax: central pattern generators of coupled nonlinear oscillators, in JAX."""
 
-from . import design, network, oscillators, presets
-from .design import DesignSpec, SwitchedSpec, balance, paper_design, retune
-from .network import HybridNetwork, SwitchedNetwork, convert_units, vector_field
-from .presets import paper_cpg, paper_cpg_spec, paper_initial_state
-from .simulate import SimulationError, Status, Trajectory, integrate_fixed, network_step, rk4_step, simulate
-
 __version__ = "0.1.0"
 
+from . import network, oscillators, presets  # noqa: E402
+from .design import (  # noqa: E402
+    Balance,
+    DesignSpec,
+    DesignStatus,
+    SwitchedSpec,
+    balance,
+    design,
+    paper_design,
+    retune,
+    target_trajectory,
+)
+from .network import HybridNetwork, SwitchedNetwork, convert_units, vector_field  # noqa: E402
+from .presets import paper_cpg, paper_cpg_spec, paper_initial_state  # noqa: E402
+from .simulate import (  # noqa: E402
+    SimulationError,
+    Status,
+    Trajectory,
+    integrate_fixed,
+    network_step,
+    rk4_step,
+    simulate,
+)
+
 __all__ = [
+    "Balance",
     "DesignSpec",
+    "DesignStatus",
     "HybridNetwork",
     "SimulationError",
     "Status",
@@ -31,5 +51,6 @@ __all__ = [
     "retune",
     "rk4_step",
     "simulate",
+    "target_trajectory",
     "vector_field",
 ]
