@@ -154,11 +154,23 @@ class Balance(eqx.Module):
 def balance(spec: DesignSpec) -> Balance:
     """Solve the first-harmonic balance of eq. (11) for p, q and Omega (see the module docstring).
 
-    Pure JAX: jits, vmaps and differentiates. Failures come back as ``status`` codes per
-    oscillator (:class:`DesignStatus`); failed entries hold NaN.
+    Pure JAX: jits, vmaps and differentiates; a spec with a leading batch axis gives a batch.
+    Failures come back as ``status`` codes per oscillator (:class:`DesignStatus`); their p, q and
+    Omega hold NaN (``Omega_squared`` keeps its value).
     """
+    raw = _balance_raw(spec)
+    failed = raw.status != DesignStatus.OK
+    return eqx.tree_at(
+        lambda r: (r.p, r.q, r.Omega),
+        raw,
+        tuple(jnp.where(failed, jnp.nan, x) for x in (raw.p, raw.q, raw.Omega)),
+    )
+
+
+def _balance_raw(spec: DesignSpec) -> Balance:
+    """:func:`balance` before failed entries are masked (error messages quote the values)."""
     if spec.amplitude.ndim > 1:  # a batch of specs
-        return jax.vmap(balance)(spec)
+        return jax.vmap(_balance_raw)(spec)
     A, alpha = spec.amplitude, spec.phase
     eps, delta, omega = spec.eps, spec.delta, spec.omega
     ratio = np.asarray(spec.ratio, dtype=float)
@@ -241,13 +253,13 @@ def _network(spec: DesignSpec, result: Balance) -> HybridNetwork:
 
 
 def _design_one(spec: DesignSpec, label: str) -> HybridNetwork:
-    result = balance(spec)
+    result = _balance_raw(spec)
     if isinstance(result.status, jax.core.Tracer):
         p = eqx.error_if(
             result.p,
             result.status != DesignStatus.OK,
             "design: the harmonic balance has no real solution for some oscillator; "
-            "call cpgjax.design.balance for per-oscillator status codes",
+            "call cpgjax.balance for per-oscillator status codes",
         )
         result = eqx.tree_at(lambda r: r.p, result, p)
     else:

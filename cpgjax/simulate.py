@@ -2,18 +2,20 @@
 
 :func:`simulate` is the one entry point: diffrax solvers with adaptive (Tsit5, Dopri5, Dopri8) or
 constant steps, or the fixed-step RK4 integrator :func:`integrate_fixed` that runs in a
-``lax.scan`` (and whose :func:`rk4_step` other loops, such as an MJX rollout, embed directly).
+``lax.scan`` (and whose step, :func:`network_step`, other loops such as an MJX rollout embed).
 
 Switched networks have a discontinuous right-hand side. The diffrax path integrates them as a
 hybrid system: each segment runs with one parameter set held fixed (a smooth field), an event
 with root finding locates the zero of the scheduling signal, and the next segment restarts there
 with the other set. Adaptive steps therefore never straddle the switch and do not chatter. The
-RK4 path evaluates the switched field stage by stage, which costs nothing extra and is accurate to
-O(dt^2) per switch; its agreement with the event-located solution is measured in the benchmark.
+RK4 path locates the crossing inside the step on RK4's dense output and finishes the step with the
+other set, which keeps it fourth order; in a batch every lane pays for that second step at every
+step, since lanes switch at different times.
 
-Batches (a leading axis on the initial states, on the network's parameters, or on both) are
-vmapped. Every lane returns a :class:`Status`; a lane that diverges, runs out of steps or keeps
-switching is reported as such and never stops the others.
+Adaptive batches (a leading axis on the initial states, on the network's parameters, or on both)
+are vmapped; the RK4 path instead keeps lanes on the minor axis, where XLA vectorises them on CPU.
+Every lane returns a :class:`Status`; a lane that diverges, runs out of steps or keeps switching
+is reported as such and never stops the others.
 """
 
 from __future__ import annotations
@@ -125,15 +127,39 @@ def rk4_step(field, t, y, dt, args):
     return y + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+def _finish_switch(network: SwitchedNetwork, t, y, dt, k, g0, g1, mode):
+    """The end of a step whose signal changed sign: locate the crossing on RK4's dense output and
+    take the rest of the step with the other parameter set."""
+    r1, r2, r3, r4 = (schedule_signal(network, ki) for ki in k)
+
+    def signal_and_slope(s):
+        # the signal is one state component, so on the dense output it is a cubic in s
+        b1, b23, b4 = s - 1.5 * s**2 + (2 / 3) * s**3, s**2 - (2 / 3) * s**3, -0.5 * s**2 + (2 / 3) * s**3
+        d1, d23, d4 = 1 - 3 * s + 2 * s**2, 2 * s - 2 * s**2, -s + 2 * s**2
+        value = g0 + dt * (b1 * r1 + b23 * (r2 + r3) + b4 * r4)
+        return value, dt * (d1 * r1 + d23 * (r2 + r3) + d4 * r4)
+
+    s = jnp.clip(g0 / jnp.where(g0 == g1, 1.0, g0 - g1), 0.0, 1.0)
+    for _ in range(4):
+        value, slope = signal_and_slope(s)
+        s = jnp.clip(s - value / jnp.where(slope == 0, 1.0, slope), 0.0, 1.0)
+    s = jnp.expand_dims(s, (0, 1))  # broadcast over (2, n)
+    y_switch = _rk4_dense(y, dt, k, s)
+    return rk4_step(vector_field, t + s * dt, y_switch, (1 - s) * dt, network.select(~mode))
+
+
 def network_step(network: HybridNetwork | SwitchedNetwork, t, y: Array, dt) -> Array:
     """One RK4 step of a network from state ``y`` (``(2, n)``) over ``dt`` seconds.
 
     For a switched network the step is taken with the parameter set of the signal's sign at its
     start. If the signal changes sign over the step, the crossing is located on RK4's dense
     output (a cubic, solved by Newton's method), and the rest of the step is taken with the other
-    set from there. The switch thus costs one extra RK4 step and keeps fourth-order accuracy
-    away from it, instead of the first-order error of stepping across a discontinuous field.
-    This is the step to embed in other ``lax.scan`` loops (an MJX rollout, say).
+    set from there. The switch thus costs one extra RK4 step and keeps fourth-order accuracy,
+    instead of the first-order error of stepping across a discontinuous field. This is the step
+    to embed in other ``lax.scan`` loops (an MJX rollout, say).
+
+    With lanes-last batches (``(2, n, L)``, as :func:`simulate` runs them) only the lanes that
+    crossed are finished, gathered into a buffer of ``L // 8`` lanes (all lanes when more cross).
     """
     if not isinstance(network, SwitchedNetwork):
         return rk4_step(vector_field, t, y, dt, network)
@@ -143,24 +169,28 @@ def network_step(network: HybridNetwork | SwitchedNetwork, t, y: Array, dt) -> A
     y_a = y + (dt / 6) * (k[0] + 2 * k[1] + 2 * k[2] + k[3])
     g1 = schedule_signal(network, y_a)
     crossed = (g1 >= 0) != mode
-    rates = [schedule_signal(network, ki) for ki in k]
+    if y.ndim == 2:
+        return jnp.where(crossed, _finish_switch(network, t, y, dt, k, g0, g1, mode), y_a)
+    lanes = y.shape[-1]
+    size = min(lanes, max(8, lanes // 8))
 
-    def g_and_slope(s):
-        value = schedule_signal(network, _rk4_dense(y, dt, k, s))
-        b1 = 1 - 3 * s + 2 * s**2
-        b23 = 2 * s - 2 * s**2
-        b4 = -s + 2 * s**2
-        return value, dt * (b1 * rates[0] + b23 * (rates[1] + rates[2]) + b4 * rates[3])
+    def all_lanes(_):
+        y_c = _finish_switch(network, t, y, dt, k, g0, g1, mode)
+        return jnp.where(crossed[None, None], y_c, y_a)
 
-    denominator = jnp.where(g0 == g1, 1.0, g0 - g1)
-    s = jnp.clip(g0 / denominator, 0.0, 1.0)
-    for _ in range(4):
-        value, slope = g_and_slope(s)
-        s = jnp.clip(s - value / jnp.where(slope == 0, 1.0, slope), 0.0, 1.0)
-    s = jnp.expand_dims(jnp.where(crossed, s, 1.0), (0, 1))  # broadcast over (2, n)
-    y_switch = _rk4_dense(y, dt, k, s)
-    y_c = rk4_step(vector_field, t + s * dt, y_switch, (1 - s) * dt, network.select(~mode))
-    return jnp.where(jnp.expand_dims(crossed, (0, 1)), y_c, y_a)
+    def crossed_lanes(_):
+        index = jnp.nonzero(crossed, size=size, fill_value=lanes)[0]
+        safe = jnp.minimum(index, lanes - 1)
+
+        def take(a):  # lanes-last arrays; unbatched parameters have a trailing axis of 1
+            return a[..., safe] if a.shape[-1] == lanes else a
+
+        y_c = _finish_switch(
+            jax.tree.map(take, network), t, take(y), dt, [take(ki) for ki in k], take(g0), take(g1), take(mode)
+        )
+        return y_a.at[..., index].set(y_c, mode="drop")
+
+    return jax.lax.cond(jnp.sum(crossed) > size, all_lanes, crossed_lanes, None)
 
 
 def _healthy(y: Array, bound: float) -> Array:

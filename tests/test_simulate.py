@@ -115,6 +115,17 @@ def test_batch_equals_python_loop(net, cycle_states, solver):
         np.testing.assert_allclose(np.asarray(batch.ys[i]), np.asarray(single.ys), atol=2e-3)
 
 
+def test_rk4_batch_when_many_lanes_switch_in_the_same_step(net, cycle_states):
+    """Lanes-last batches finish only the lanes that crossed, in a buffer of L // 8 lanes; when
+    more cross in one step (here 60 synchronised lanes of 64) every lane is finished."""
+    y0 = np.concatenate([np.repeat(cycle_states[:1], 60, axis=0), cycle_states[[40, 80, 120, 160]]])
+    kwargs = dict(t1=2 * T, ts=np.linspace(0, 2 * T, 9), solver="rk4", dt0=T / 100)
+    batch = cj.simulate(net, y0, **kwargs)
+    for i in (0, 59, 60, 63):
+        single = cj.simulate(net, y0[i], **kwargs)
+        np.testing.assert_allclose(np.asarray(batch.ys[i]), np.asarray(single.ys), atol=2e-3)
+
+
 @pytest.mark.parametrize("solver", ["tsit5", "rk4"])
 def test_batch_of_parameter_sets(solver):
     """A leading axis on the network's parameters: one network per lane, states shared or not."""
