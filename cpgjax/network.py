@@ -171,32 +171,35 @@ class SwitchedNetwork(eqx.Module):
         return jax.tree.map(pick, self.negative, self.positive)
 
 
-def schedule_signal(network: SwitchedNetwork, y: Array) -> Array:
-    """The scheduling signal of a switched network at state ``y`` of shape ``(2, n)``."""
-    row = 1 if network.signal == "velocity" else 0
-    return y[row, network.signal_index]
+def schedule_signal(network: SwitchedNetwork, y) -> Array:
+    """The scheduling signal of a switched network at state ``y``: an array ``(2, n, ...)`` or
+    the rows ``(thetas, dthetas)`` of the fixed-step integrator."""
+    return y[1 if network.signal == "velocity" else 0][network.signal_index]
 
 
-def _couple(c: Array, v: Array) -> Array:
-    """``sum_j c[i, j] v[j]`` for ``c`` of shape ``(n, n)``, or lanes-last ``(n, n, L)`` with ``v``
-    of shape ``(n, L)``; there an unrolled sum is several times faster on CPU than a reduction
-    over the middle axis or an einsum."""
-    if c.ndim == 2:
-        return c @ v
-    return sum(c[:, j] * v[j][None] for j in range(c.shape[1]))
+def accelerations(net: HybridNetwork, theta, dtheta) -> tuple:
+    """Eq. (11) with the coupling of eq. (5), oscillator by oscillator.
 
-
-def _hybrid_network_field(net: HybridNetwork, y: Array) -> Array:
-    # y is (2, n) with vectors (n,) and matrices (n, n), or lanes-last (2, n, L) with vectors
-    # (n, L) or (n, 1) and matrices (n, n, L) or (n, n): the batched fixed-step path keeps lanes
-    # on the minor axis, where XLA vectorises them.
-    theta, dtheta = y[0], y[1]
-    x = theta - net.offset
-    own = hybrid_acceleration(theta, dtheta, net.eps, net.p, net.delta, net.q, net.Omega, net.offset)
-    # eq. (5): sum_j c_ij (theta_i' - theta_j'); eq. (11): sum_j c_ij theta_j' (theta_j - theta_j0)
-    velocity = _couple(net.c_velocity, jnp.ones_like(dtheta)) * dtheta - _couple(net.c_velocity, dtheta)
-    product = _couple(net.c_product, dtheta * x)
-    return jnp.stack([dtheta, own + velocity + product])
+    ``theta`` and ``dtheta`` are sequences of ``n`` arrays of one shape (scalars, or one value per
+    lane); ``net``'s entries ``net.eps[i]``, ``net.c_velocity[i][j]``... broadcast against them (for
+    lanes-last batches they carry the lanes as their last axis). ``net``'s fields may be arrays or,
+    as the fixed-step integrator passes them, tuples of their rows. Returns the ``n``
+    accelerations. Keeping the state as rows lets XLA fuse a whole integration step into a few
+    kernels.
+    """
+    n = len(theta)
+    x = [theta[j] - net.offset[j] for j in range(n)]
+    out = []
+    for i in range(n):
+        a = hybrid_acceleration(
+            theta[i], dtheta[i], net.eps[i], net.p[i], net.delta[i], net.q[i], net.Omega[i], net.offset[i]
+        )
+        for j in range(n):
+            if j != i:  # eq. (5): c_ij (theta_i' - theta_j'); eq. (11): c_ij theta_j' (theta_j - theta_j0)
+                a = a + net.c_velocity[i][j] * (dtheta[i] - dtheta[j])
+            a = a + net.c_product[i][j] * dtheta[j] * x[j]
+        out.append(a)
+    return tuple(out)
 
 
 def vector_field(t, y: Array, network: HybridNetwork | SwitchedNetwork) -> Array:
@@ -208,7 +211,9 @@ def vector_field(t, y: Array, network: HybridNetwork | SwitchedNetwork) -> Array
     """
     if isinstance(network, SwitchedNetwork):
         network = network.select(schedule_signal(network, y) >= 0)
-    return _hybrid_network_field(network, y)
+    n = y.shape[1]
+    acc = accelerations(network, [y[0, i] for i in range(n)], [y[1, i] for i in range(n)])
+    return jnp.stack([y[1], jnp.stack(acc)])
 
 
 def convert_units(network: HybridNetwork | SwitchedNetwork, unit: str) -> HybridNetwork | SwitchedNetwork:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import math
 
 import diffrax
@@ -32,7 +33,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike
 
-from .network import HybridNetwork, SwitchedNetwork, schedule_signal, vector_field
+from .network import HybridNetwork, SwitchedNetwork, accelerations, schedule_signal, vector_field
 
 __all__ = [
     "SimulationError",
@@ -104,27 +105,61 @@ class Trajectory(eqx.Module):
         return self
 
 
+def _axpy(y, dt, *terms):
+    """``y + dt * sum(w * k for w, k in terms)`` over pytrees (arrays, or the rows of a state)."""
+    weights = terms[::2]
+    return jax.tree.map(lambda y0, *ks: y0 + dt * sum(w * k for w, k in zip(weights, ks, strict=True)), y, *terms[1::2])
+
+
 def _rk4_stages(field, t, y, dt, args):
     k1 = field(t, y, args)
-    k2 = field(t + dt / 2, y + (dt / 2) * k1, args)
-    k3 = field(t + dt / 2, y + (dt / 2) * k2, args)
-    k4 = field(t + dt, y + dt * k3, args)
+    k2 = field(t + dt / 2, _axpy(y, dt / 2, 1.0, k1), args)
+    k3 = field(t + dt / 2, _axpy(y, dt / 2, 1.0, k2), args)
+    k4 = field(t + dt, _axpy(y, dt, 1.0, k3), args)
     return k1, k2, k3, k4
 
 
 def _rk4_dense(y, dt, k, s):
     """RK4's third-order continuous extension at the fraction ``s`` (scalar or per lane) of the step."""
-    s = jnp.expand_dims(s, tuple(range(y.ndim - jnp.ndim(s))))
     b1 = s - 1.5 * s**2 + (2 / 3) * s**3
     b23 = s**2 - (2 / 3) * s**3
     b4 = -0.5 * s**2 + (2 / 3) * s**3
-    return y + dt * (b1 * k[0] + b23 * (k[1] + k[2]) + b4 * k[3])
+    return _axpy(y, dt, b1, k[0], b23, k[1], b23, k[2], b4, k[3])
 
 
 def rk4_step(field, t, y, dt, args):
-    """One classical fourth-order Runge-Kutta step of a smooth field ``dy/dt = field(t, y, args)``."""
+    """One classical fourth-order Runge-Kutta step of a smooth field ``dy/dt = field(t, y, args)``
+    (``y`` an array or any pytree)."""
     k1, k2, k3, k4 = _rk4_stages(field, t, y, dt, args)
-    return y + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return _axpy(y, dt / 6, 1.0, k1, 2.0, k2, 2.0, k3, 1.0, k4)
+
+
+def _rows_field(t, rows, network: HybridNetwork):
+    """The network's field on rows ``(thetas, dthetas)``, tuples of ``n`` arrays."""
+    thetas, dthetas = rows
+    return dthetas, accelerations(network, thetas, dthetas)
+
+
+def _split(network):
+    """The network with each parameter array replaced by the tuple of its rows (matrices by tuples
+    of tuples), split once outside the integration loop: inside, every operation is then
+    elementwise, and gradients with respect to the parameters stay cheap to compile."""
+
+    def rows(x):
+        return tuple(rows(x[i]) for i in range(x.shape[0])) if x.ndim > lanes else x
+
+    leaves, treedef = jax.tree.flatten(network)
+    lanes = leaves[0].ndim - 1  # eps is (n,), or (n, L) lanes-last
+    return jax.tree.unflatten(treedef, [rows(x) for x in leaves])
+
+
+def _to_rows(y: Array) -> tuple:
+    n = y.shape[1]
+    return tuple(y[0, i] for i in range(n)), tuple(y[1, i] for i in range(n))
+
+
+def _from_rows(rows: tuple) -> Array:
+    return jnp.stack([jnp.stack(rows[0]), jnp.stack(rows[1])])
 
 
 def _finish_switch(network: SwitchedNetwork, t, y, dt, k, g0, g1, mode):
@@ -143,9 +178,23 @@ def _finish_switch(network: SwitchedNetwork, t, y, dt, k, g0, g1, mode):
     for _ in range(4):
         value, slope = signal_and_slope(s)
         s = jnp.clip(s - value / jnp.where(slope == 0, 1.0, slope), 0.0, 1.0)
-    s = jnp.expand_dims(s, (0, 1))  # broadcast over (2, n)
     y_switch = _rk4_dense(y, dt, k, s)
-    return rk4_step(vector_field, t + s * dt, y_switch, (1 - s) * dt, network.select(~mode))
+    return rk4_step(_rows_field, t + s * dt, y_switch, (1 - s) * dt, network.select(~mode))
+
+
+def _rows_step(network: HybridNetwork | SwitchedNetwork, t, rows: tuple, dt) -> tuple:
+    if not isinstance(network, SwitchedNetwork):
+        return rk4_step(_rows_field, t, rows, dt, network)
+    g0 = schedule_signal(network, rows)
+    mode = g0 >= 0
+    k = _rk4_stages(_rows_field, t, rows, dt, network.select(mode))
+    y_a = _axpy(rows, dt / 6, 1.0, k[0], 2.0, k[1], 2.0, k[2], 1.0, k[3])
+    g1 = schedule_signal(network, y_a)
+    crossed = (g1 >= 0) != mode
+    # every lane pays for the finishing step: on a GPU that is cheaper than gathering the few
+    # lanes that switch, and it keeps the step a pure elementwise computation
+    y_c = _finish_switch(network, t, rows, dt, k, g0, g1, mode)
+    return jax.tree.map(lambda c, a: jnp.where(crossed, c, a), y_c, y_a)
 
 
 def network_step(network: HybridNetwork | SwitchedNetwork, t, y: Array, dt) -> Array:
@@ -157,45 +206,18 @@ def network_step(network: HybridNetwork | SwitchedNetwork, t, y: Array, dt) -> A
     set from there. The switch thus costs one extra RK4 step and keeps fourth-order accuracy,
     instead of the first-order error of stepping across a discontinuous field. This is the step
     to embed in other ``lax.scan`` loops (an MJX rollout, say).
-
-    With lanes-last batches (``(2, n, L)``, as :func:`simulate` runs them) only the lanes that
-    crossed are finished, gathered into a buffer of ``L // 8`` lanes (all lanes when more cross).
     """
-    if not isinstance(network, SwitchedNetwork):
-        return rk4_step(vector_field, t, y, dt, network)
-    g0 = schedule_signal(network, y)
-    mode = g0 >= 0
-    k = _rk4_stages(vector_field, t, y, dt, network.select(mode))
-    y_a = y + (dt / 6) * (k[0] + 2 * k[1] + 2 * k[2] + k[3])
-    g1 = schedule_signal(network, y_a)
-    crossed = (g1 >= 0) != mode
-    if y.ndim == 2:
-        return jnp.where(crossed, _finish_switch(network, t, y, dt, k, g0, g1, mode), y_a)
-    lanes = y.shape[-1]
-    size = min(lanes, max(8, lanes // 8))
-
-    def all_lanes(_):
-        y_c = _finish_switch(network, t, y, dt, k, g0, g1, mode)
-        return jnp.where(crossed[None, None], y_c, y_a)
-
-    def crossed_lanes(_):
-        index = jnp.nonzero(crossed, size=size, fill_value=lanes)[0]
-        safe = jnp.minimum(index, lanes - 1)
-
-        def take(a):  # lanes-last arrays; unbatched parameters have a trailing axis of 1
-            return a[..., safe] if a.shape[-1] == lanes else a
-
-        y_c = _finish_switch(
-            jax.tree.map(take, network), t, take(y), dt, [take(ki) for ki in k], take(g0), take(g1), take(mode)
-        )
-        return y_a.at[..., index].set(y_c, mode="drop")
-
-    return jax.lax.cond(jnp.sum(crossed) > size, all_lanes, crossed_lanes, None)
+    return _from_rows(_rows_step(_split(network), t, _to_rows(y), dt))
 
 
 def _healthy(y: Array, bound: float) -> Array:
-    """Per lane: ``y`` is ``(2, n)`` or lanes-last ``(2, n, L)``."""
-    return jnp.all(jnp.isfinite(y), axis=(0, 1)) & (jnp.max(jnp.abs(y), axis=(0, 1)) <= bound)
+    """One state ``(2, n)``: finite and within ``bound``."""
+    return jnp.all(jnp.isfinite(y)) & (jnp.max(jnp.abs(y)) <= bound)
+
+
+def _rows_healthy(rows: tuple, bound: float) -> Array:
+    """Per lane, for a state held as rows."""
+    return functools.reduce(jnp.logical_and, [jnp.isfinite(r) & (jnp.abs(r) <= bound) for r in jax.tree.leaves(rows)])
 
 
 def integrate_fixed(
@@ -211,7 +233,8 @@ def integrate_fixed(
     """Fixed-step RK4 (:func:`network_step`) in ``lax.scan``: ``n_steps`` steps of ``dt`` seconds.
 
     ``y0`` is one state ``(2, n)``. (:func:`simulate` also passes lanes-last batches ``(2, n, L)``
-    with lanes-last parameters; the step is written to broadcast over that trailing axis.)
+    with lanes-last parameters; every operation broadcasts over that trailing axis.) The scan
+    carries the state as rows, one array per component, which XLA fuses into few kernels.
     Saves ``y0`` and every ``save_every``-th state (default: only the last), so ``ys`` has shape
     ``(1 + n_steps // save_every,) + y0.shape``. Once the state leaves ``diverge_bound`` or turns
     non-finite, the lane stops updating and later saves are NaN. Returns ``(ts, ys, healthy)``.
@@ -222,18 +245,21 @@ def integrate_fixed(
     dt = jnp.asarray(dt, y0.dtype)
     t0 = jnp.asarray(t0, y0.dtype)
 
+    network = _split(network)
+
     def step(carry, _):
-        i, y, alive = carry
-        y_new = network_step(network, t0 + i * dt, y, dt)
-        alive = alive & _healthy(y_new, diverge_bound)
-        return (i + 1, jnp.where(jnp.expand_dims(alive, (0, 1)), y_new, y), alive), None
+        i, rows, alive = carry
+        new = _rows_step(network, t0 + i * dt, rows, dt)
+        alive = alive & _rows_healthy(new, diverge_bound)
+        return (i + 1, jax.tree.map(lambda a, b: jnp.where(alive, a, b), new, rows), alive), None
 
     def block(carry, _):
         carry, _ = jax.lax.scan(step, carry, None, length=save_every)
-        _, y, alive = carry
-        return carry, jnp.where(jnp.expand_dims(alive, (0, 1)), y, jnp.nan)
+        _, rows, alive = carry
+        return carry, jnp.where(jnp.expand_dims(alive, (0, 1)), _from_rows(rows), jnp.nan)
 
-    carry = (jnp.asarray(0), y0, _healthy(y0, diverge_bound))
+    rows = _to_rows(y0)
+    carry = (jnp.asarray(0), rows, _rows_healthy(rows, diverge_bound))
     (_, _, alive), ys = jax.lax.scan(block, carry, None, length=n_steps // save_every)
     ys = jnp.concatenate([y0[None], ys])
     ts = t0 + dt * save_every * jnp.arange(ys.shape[0], dtype=y0.dtype)

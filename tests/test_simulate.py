@@ -83,9 +83,7 @@ def test_naive_rk4_across_the_switch_is_worse(x64, net, cycle_states):
     y0 = jnp.asarray(cycle_states[37])
     dt, n = T / 100, 400
     ref = cj.simulate(net, y0, t1=n * dt, solver="dopri8", rtol=1e-12, atol=1e-12, dtype="float64")
-    naive = y0
-    for i in range(n):
-        naive = cj.rk4_step(cj.vector_field, i * dt, naive, dt, net)
+    naive, _ = jax.lax.scan(lambda y, i: (cj.rk4_step(cj.vector_field, i * dt, y, dt, net), None), y0, jnp.arange(n))
     located = cj.simulate(net, y0, t1=n * dt, solver="rk4", dt0=dt, dtype="float64")
     err_naive = np.max(np.abs(np.asarray(naive) - np.asarray(ref.ys[-1])))
     err_located = np.max(np.abs(np.asarray(located.ys[-1]) - np.asarray(ref.ys[-1])))
@@ -214,19 +212,18 @@ def test_gradients_against_finite_differences(x64, net, cycle_states, switched, 
     def final_hip(m, y):
         return cj.simulate(m, y, t1=T, dtype="float64", **kw).ys[-1, 0, 1]
 
+    # one reverse pass for both: compiling the switched step's gradient is the slow part on CPU
+    grad_net, grad_y = eqx.filter_grad(lambda my: final_hip(*my))((network, y0))
     h = 1e-5
-    grad_y = jax.grad(lambda y: final_hip(network, y))(y0)
     e = jnp.zeros_like(y0).at[0, 0].set(h)
     fd = (final_hip(network, y0 + e) - final_hip(network, y0 - e)) / (2 * h)
     assert abs(float(grad_y[0, 0]) - float(fd)) < 1e-4 * max(1.0, abs(float(fd)))
-
-    grad_eps = hip_eps(eqx.filter_grad(lambda m: final_hip(m, y0))(network))[1]
 
     def bumped(d):
         return eqx.tree_at(hip_eps, network, hip_eps(network).at[1].add(d))
 
     fd = (final_hip(bumped(h), y0) - final_hip(bumped(-h), y0)) / (2 * h)
-    assert abs(float(grad_eps) - float(fd)) < 1e-4 * max(1.0, abs(float(fd)))
+    assert abs(float(hip_eps(grad_net)[1]) - float(fd)) < 1e-4 * max(1.0, abs(float(fd)))
 
 
 @pytest.mark.parametrize(
