@@ -182,10 +182,8 @@ def accelerations(net: HybridNetwork, theta, dtheta) -> tuple:
 
     ``theta`` and ``dtheta`` are sequences of ``n`` arrays of one shape (scalars, or one value per
     lane); ``net``'s entries ``net.eps[i]``, ``net.c_velocity[i][j]``... broadcast against them (for
-    lanes-last batches they carry the lanes as their last axis). ``net``'s fields may be arrays or,
-    as the fixed-step integrator passes them, tuples of their rows. Returns the ``n``
-    accelerations. Keeping the state as rows lets XLA fuse a whole integration step into a few
-    kernels.
+    lanes-last batches they carry the lanes as their last axis). Returns the ``n`` accelerations.
+    Keeping the state as rows lets XLA fuse a whole integration step into a few kernels.
     """
     n = len(theta)
     x = [theta[j] - net.offset[j] for j in range(n)]

@@ -140,19 +140,6 @@ def _rows_field(t, rows, network: HybridNetwork):
     return dthetas, accelerations(network, thetas, dthetas)
 
 
-def _split(network):
-    """The network with each parameter array replaced by the tuple of its rows (matrices by tuples
-    of tuples), split once outside the integration loop: inside, every operation is then
-    elementwise, and gradients with respect to the parameters stay cheap to compile."""
-
-    def rows(x):
-        return tuple(rows(x[i]) for i in range(x.shape[0])) if x.ndim > lanes else x
-
-    leaves, treedef = jax.tree.flatten(network)
-    lanes = leaves[0].ndim - 1  # eps is (n,), or (n, L) lanes-last
-    return jax.tree.unflatten(treedef, [rows(x) for x in leaves])
-
-
 def _to_rows(y: Array) -> tuple:
     n = y.shape[1]
     return tuple(y[0, i] for i in range(n)), tuple(y[1, i] for i in range(n))
@@ -207,7 +194,7 @@ def network_step(network: HybridNetwork | SwitchedNetwork, t, y: Array, dt) -> A
     instead of the first-order error of stepping across a discontinuous field. This is the step
     to embed in other ``lax.scan`` loops (an MJX rollout, say).
     """
-    return _from_rows(_rows_step(_split(network), t, _to_rows(y), dt))
+    return _from_rows(_rows_step(network, t, _to_rows(y), dt))
 
 
 def _healthy(y: Array, bound: float) -> Array:
@@ -244,8 +231,6 @@ def integrate_fixed(
         raise ValueError(f"integrate_fixed: n_steps={n_steps} must be a positive multiple of save_every={save_every}")
     dt = jnp.asarray(dt, y0.dtype)
     t0 = jnp.asarray(t0, y0.dtype)
-
-    network = _split(network)
 
     def step(carry, _):
         i, rows, alive = carry
