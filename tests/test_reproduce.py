@@ -72,7 +72,8 @@ def test_recovery_example_returns_to_the_paper_values(summary):
     for name, expected in zip(PAPER_NAMES, (3.0, 50.0, -3.0), strict=True):
         assert rec["end_deg"][name] == pytest.approx(expected, abs=0.15)
     # 'returns after a small number of periods' (Fig. 7)
-    assert 1.0 < rec["time_to_within_1deg_cycles"] < 10.0
+    cycles = rec["time_to_within_1deg_cycles"]
+    assert cycles > 1.0 and cycles < 10.0  # measured: 5.65 cycles
 
 
 def test_step_length_is_the_papers(summary):
