@@ -119,11 +119,17 @@ def _rk4_stages(field, t, y, dt, args):
     return k1, k2, k3, k4
 
 
+def _dense_weights(s):
+    """Weights of RK4's third-order continuous extension at the fraction ``s`` of the step (for
+    k1, k2 = k3, k4), and their derivatives in ``s``."""
+    weights = (s - 1.5 * s**2 + (2 / 3) * s**3, s**2 - (2 / 3) * s**3, -0.5 * s**2 + (2 / 3) * s**3)
+    slopes = (1 - 3 * s + 2 * s**2, 2 * s - 2 * s**2, -s + 2 * s**2)
+    return weights, slopes
+
+
 def _rk4_dense(y, dt, k, s):
-    """RK4's third-order continuous extension at the fraction ``s`` (scalar or per lane) of the step."""
-    b1 = s - 1.5 * s**2 + (2 / 3) * s**3
-    b23 = s**2 - (2 / 3) * s**3
-    b4 = -0.5 * s**2 + (2 / 3) * s**3
+    """RK4's continuous extension at the fraction ``s`` (scalar or per lane) of the step."""
+    (b1, b23, b4), _ = _dense_weights(s)
     return _axpy(y, dt, b1, k[0], b23, k[1], b23, k[2], b4, k[3])
 
 
@@ -156,8 +162,7 @@ def _finish_switch(network: SwitchedNetwork, t, y, dt, k, g0, g1, mode):
 
     def signal_and_slope(s):
         # the signal is one state component, so on the dense output it is a cubic in s
-        b1, b23, b4 = s - 1.5 * s**2 + (2 / 3) * s**3, s**2 - (2 / 3) * s**3, -0.5 * s**2 + (2 / 3) * s**3
-        d1, d23, d4 = 1 - 3 * s + 2 * s**2, 2 * s - 2 * s**2, -s + 2 * s**2
+        (b1, b23, b4), (d1, d23, d4) = _dense_weights(s)
         value = g0 + dt * (b1 * r1 + b23 * (r2 + r3) + b4 * r4)
         return value, dt * (d1 * r1 + d23 * (r2 + r3) + d4 * r4)
 
@@ -178,8 +183,8 @@ def _rows_step(network: HybridNetwork | SwitchedNetwork, t, rows: tuple, dt) -> 
     y_a = _axpy(rows, dt / 6, 1.0, k[0], 2.0, k[1], 2.0, k[2], 1.0, k[3])
     g1 = schedule_signal(network, y_a)
     crossed = (g1 >= 0) != mode
-    # every lane pays for the finishing step: on a GPU that is cheaper than gathering the few
-    # lanes that switch, and it keeps the step a pure elementwise computation
+    # every lane pays for the finishing step (lanes switch at different times); it keeps the step
+    # elementwise, which XLA fuses into a few kernels
     y_c = _finish_switch(network, t, rows, dt, k, g0, g1, mode)
     return jax.tree.map(lambda c, a: jnp.where(crossed, c, a), y_c, y_a)
 
