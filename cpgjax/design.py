@@ -38,6 +38,7 @@ __all__ = [
     "SwitchedSpec",
     "balance",
     "design",
+    "paper_couplings",
     "paper_design",
     "retune",
     "target_trajectory",
@@ -116,8 +117,7 @@ class DesignSpec(eqx.Module):
                 raise ValueError(f"DesignSpec: {key} has shape {value.shape}, expected (..., {n}, {n})")
             arrays[key] = value
         for key in ("eps", "delta"):
-            bad = np.asarray(arrays[key]) < 0 if not isinstance(arrays[key], jax.core.Tracer) else []
-            if np.any(bad):
+            if not isinstance(arrays[key], jax.core.Tracer) and np.any(np.asarray(arrays[key]) < 0):
                 raise ValueError(f"DesignSpec: {key} must be >= 0, got {arrays[key]}")
         self.names = tuple(f"x{i}" for i in range(n)) if names is None else tuple(names)
         if len(self.names) != n:
@@ -324,6 +324,17 @@ def retune(
     return design(spec)
 
 
+def paper_couplings(
+    *, c3_9: float, c9_3: float, c3_12: float, c12_3: float, c9_12: float, c12_9: float
+) -> tuple[Array, Array]:
+    """The coupling graph of eqs. (17)-(19) as ``(c_velocity, c_product)`` matrices, oscillator
+    order theta3, theta9, theta12: the knees are velocity-coupled to each other (eq. 5), hip and
+    knees product-coupled both ways (eq. 11)."""
+    c_velocity = jnp.asarray([[0, 0, c3_12], [0, 0, 0], [c12_3, 0, 0]], dtype=float)
+    c_product = jnp.asarray([[0, c3_9, 0], [c9_3, 0, c9_12], [0, c12_9, 0]], dtype=float)
+    return c_velocity, c_product
+
+
 def paper_design(
     *,
     A3: float,
@@ -365,6 +376,7 @@ def paper_design(
         if value < 0:
             raise ValueError(f"paper_design: oscillator {name!r} has p = {value:.6g} < 0")
     q = (e3 * p3 / (4 * d3 * w**2), e9 * p9 / (d9 * w**2), e12 * p12 / (4 * d12 * w**2))  # (25), (28), (31)
+    c_velocity, c_product = paper_couplings(c3_9=c3_9, c9_3=c9_3, c3_12=c3_12, c12_3=c12_3, c9_12=c9_12, c12_9=c12_9)
     return HybridNetwork(
         eps=jnp.asarray(eps, dtype=float),
         p=jnp.asarray([p3, p9, p12]),
@@ -372,8 +384,8 @@ def paper_design(
         q=jnp.asarray(q),
         Omega=jnp.asarray([2 * w, w, 2 * w]),  # eqs. (24), (27), (30)
         offset=jnp.asarray([theta3o, theta9o, theta12o], dtype=float),
-        c_velocity=jnp.asarray([[0, 0, c3_12], [0, 0, 0], [c12_3, 0, 0]], dtype=float),
-        c_product=jnp.asarray([[0, c3_9, 0], [c9_3, 0, c9_12], [0, c12_9, 0]], dtype=float),
+        c_velocity=c_velocity,
+        c_product=c_product,
         names=("theta3", "theta9", "theta12"),
         unit="deg",
     )

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .design import DesignSpec, SwitchedSpec, design
+from .design import DesignSpec, SwitchedSpec, design, paper_couplings
 from .network import SwitchedNetwork
 
 __all__ = ["PAPER_NAMES", "TABLE_1", "TABLE_2", "paper_cpg", "paper_cpg_spec", "paper_initial_state"]
@@ -38,15 +38,9 @@ TABLE_2 = {
 }
 
 
-def _couplings(table: dict) -> tuple:
-    c_velocity = jnp.asarray([[0, 0, table["c3_12"]], [0, 0, 0], [table["c12_3"], 0, 0]])
-    c_product = jnp.asarray([[0, table["c3_9"], 0], [table["c9_3"], 0, table["c9_12"]], [0, table["c12_9"], 0]])
-    return c_velocity, c_product
-
-
 def paper_cpg_spec(omega: float = 1.0, table_1: dict = TABLE_1, table_2: dict = TABLE_2) -> SwitchedSpec:
     """The design targets of the paper's CPG: eqs. (20)-(22) with Tables 1-2 at ``omega`` rad/s."""
-    c_velocity, c_product = _couplings(table_1)
+    c_velocity, c_product = paper_couplings(**{k: v for k, v in table_1.items() if k.startswith("c")})
 
     def half(key: str) -> DesignSpec:
         return DesignSpec(

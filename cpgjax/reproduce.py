@@ -90,11 +90,11 @@ def _hybrid_oscillator() -> tuple[np.ndarray, np.ndarray, dict]:
     return ts, ys, stats
 
 
-def _cycle_on_phase(ts: np.ndarray, ys: np.ndarray, t_start: float, period: float, k: int) -> np.ndarray:
-    """The state at ``k`` equally spaced phases of one cycle starting at ``t_start``."""
-    grid = t_start + period * np.arange(k) / k
-    flat = ys.reshape(len(ts), -1)
-    return np.stack([np.interp(grid, ts, flat[:, j]) for j in range(flat.shape[1])], -1).reshape((k,) + ys.shape[1:])
+def _interp(t_new: np.ndarray, ts: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``values`` (``(len(ts), ...)``) at ``t_new``, component by component."""
+    flat = values.reshape(len(ts), -1)
+    out = np.stack([np.interp(t_new, ts, flat[:, j]) for j in range(flat.shape[1])], -1)
+    return out.reshape(np.shape(t_new) + values.shape[1:])
 
 
 def _steady_state(net: SwitchedNetwork, spec, omega: float, cycles: int, per_cycle: int):
@@ -107,7 +107,7 @@ def _steady_state(net: SwitchedNetwork, spec, omega: float, cycles: int, per_cyc
     period = float(np.mean(np.diff(t_hip)))
     start = t_hip[-3]  # two whole cycles before the last maximum
     k = per_cycle
-    cycle = _cycle_on_phase(ts, ys, start, period, k)  # one cycle from a hip maximum
+    cycle = _interp(start + period * np.arange(k) / k, ts, ys)  # one cycle from a hip maximum
     phase_t = np.arange(k) / k * T  # target time of the same phases (omega t from 0 to 2 pi)
     target = np.asarray(target_trajectory(spec, phase_t))
     err = cycle[:, 0, :] - target
@@ -118,7 +118,10 @@ def _steady_state(net: SwitchedNetwork, spec, omega: float, cycles: int, per_cyc
             "max_error_deg": float(np.max(np.abs(err[:, j]))),
             "period_s": _dominant_period(ts[late], ys[late, 0, j]),
         }
-    return ts, ys, start, period, cycle, steady
+    # the double supports of Fig. 10 are at the hip extremes
+    t_hip_min, _ = _peaks(ts[late], ys[late, 0, 1], "min")
+    supports = _interp(np.concatenate([t_hip, t_hip_min]), ts, ys[:, 0, :])
+    return ts, ys, start, period, cycle, steady, supports
 
 
 def _recovery(net: SwitchedNetwork, reference: np.ndarray, period: float, omega: float, cycles: int, per_cycle: int):
@@ -129,13 +132,11 @@ def _recovery(net: SwitchedNetwork, reference: np.ndarray, period: float, omega:
     ys = np.asarray(run.ys, dtype=float)
     t_hip, _ = _peaks(ts, ys[:, 0, 1])
     tenth = t_hip[9]
-    end = [float(np.interp(tenth, ts, ys[:, 0, j])) for j in range(3)]
+    end = [float(v) for v in _interp(tenth, ts, ys[:, 0, :])]
     # distance to the cycle at the trajectory's asymptotic phase, set by its last hip maximum
     k = reference.shape[0]
     phase = ((ts - t_hip[-1]) / period) % 1.0
-    grid = np.arange(k + 1) / k
-    closed = np.concatenate([reference, reference[:1]])
-    on_cycle = np.stack([np.interp(phase, grid, closed[:, 0, j]) for j in range(3)], -1)
+    on_cycle = _interp(phase, np.arange(k + 1) / k, np.concatenate([reference, reference[:1]])[:, 0, :])
     error = np.max(np.abs(ys[:, 0, :] - on_cycle), axis=-1)
     outside = np.flatnonzero(error > 1.0)
     if outside.size == 0:
@@ -162,7 +163,7 @@ def compute(*, omega: float = 1.0, cycles: int = 40, per_cycle: int = 400) -> Re
     spec = paper_cpg_spec(omega)
     net = paper_cpg(omega)
     hybrid_ts, hybrid_ys, hybrid_stats = _hybrid_oscillator()
-    ts, ys, start, period, cycle, steady = _steady_state(net, spec, omega, cycles, per_cycle)
+    ts, ys, start, period, cycle, steady, supports = _steady_state(net, spec, omega, cycles, per_cycle)
     T = 2 * math.pi / omega
     two = (ts >= start) & (ts <= start + 2 * period)
     cycle_ts = ts[two] - start
@@ -175,11 +176,7 @@ def compute(*, omega: float = 1.0, cycles: int = 40, per_cycle: int = 400) -> Re
     # Fig. 10: the walk over the two steady-state cycles; step length at the double supports
     hip_velocity = cycle_ys[:, 1, 1]
     gait = walk(cycle_ys[:, 0, :], hip_velocity)
-    t_max, _ = _peaks(ts, ys[:, 0, 1], "max")
-    t_min, _ = _peaks(ts, ys[:, 0, 1], "min")
-    supports = np.concatenate([t_max[-4:], t_min[-4:]])
-    angles = np.stack([np.interp(supports, ts, ys[:, 0, j]) for j in range(3)], -1)
-    steps = np.asarray(step_length(angles))
+    steps = np.asarray(step_length(supports))
     design_summary = {}
     for key, half in (("half_1", net.negative), ("half_2", net.positive)):
         design_summary[key] = {

@@ -24,6 +24,7 @@ import dataclasses
 import enum
 import functools
 import math
+from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -202,13 +203,8 @@ def network_step(network: HybridNetwork | SwitchedNetwork, t, y: Array, dt) -> A
     return _from_rows(_rows_step(network, t, _to_rows(y), dt))
 
 
-def _healthy(y: Array, bound: float) -> Array:
-    """One state ``(2, n)``: finite and within ``bound``."""
-    return jnp.all(jnp.isfinite(y)) & (jnp.max(jnp.abs(y)) <= bound)
-
-
 def _rows_healthy(rows: tuple, bound: float) -> Array:
-    """Per lane, for a state held as rows."""
+    """Per lane: every component of a state held as rows finite and within ``bound``."""
     return functools.reduce(jnp.logical_and, [jnp.isfinite(r) & (jnp.abs(r) <= bound) for r in jax.tree.leaves(rows)])
 
 
@@ -288,7 +284,7 @@ def _status_of(result) -> Array:
     ).astype(jnp.int32)
 
 
-def _diffrax_kwargs(cfg: _Config, dtype) -> dict:
+def _diffrax_kwargs(cfg: _Config) -> dict:
     if cfg.adaptive:
         controller = diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol)
     else:
@@ -302,23 +298,32 @@ def _diffrax_kwargs(cfg: _Config, dtype) -> dict:
     )
 
 
-def _field_with_args(t, y, args):
-    return vector_field(t, y, args[0])
+class _Args(NamedTuple):
+    """What the diffrax field and event functions see: the active parameter set, the sign the
+    switching signal keeps in this segment, the divergence bound, and the switched network."""
+
+    active: HybridNetwork
+    sign: float
+    bound: float
+    switched: SwitchedNetwork | None = None
 
 
-def _switch_cond(t, y, args, **kwargs):
+def _field_with_args(t, y, args: _Args):
+    return vector_field(t, y, args.active)
+
+
+def _switch_cond(t, y, args: _Args, **kwargs):
     # The signal divided by its rate of change: the same zeros, but in seconds, so that the root
     # finder's tolerances apply to time alike in its argument and its value.
-    active, sign, _, switched = args
-    g = schedule_signal(switched, y)
-    rate = schedule_signal(switched, vector_field(t, y, active))
-    value = sign * g / (jnp.abs(rate) + jnp.finfo(y.dtype).tiny)
+    g = schedule_signal(args.switched, y)
+    rate = schedule_signal(args.switched, vector_field(t, y, args.active))
+    value = args.sign * g / (jnp.abs(rate) + jnp.finfo(y.dtype).tiny)
     # diffrax compares it with a Python 0.0, which is float64 whenever x64 is on
     return value.astype(jnp.result_type(float))
 
 
-def _diverged_cond(t, y, args, **kwargs):
-    return ~_healthy(y, args[2])
+def _diverged_cond(t, y, args: _Args, **kwargs):
+    return ~_rows_healthy(_to_rows(y), args.bound)
 
 
 def _solve_smooth(network: HybridNetwork, y0: Array, ts: Array, cfg: _Config):
@@ -327,10 +332,10 @@ def _solve_smooth(network: HybridNetwork, y0: Array, ts: Array, cfg: _Config):
         t0=cfg.t0,
         t1=cfg.t1,
         y0=y0,
-        args=(network, 1.0, cfg.diverge_bound, None),
+        args=_Args(network, 1.0, cfg.diverge_bound),
         event=diffrax.Event(_diverged_cond),
         saveat=diffrax.SaveAt(ts=ts),
-        **_diffrax_kwargs(cfg, y0.dtype),
+        **_diffrax_kwargs(cfg),
     )
     status = jnp.where(sol.result == diffrax.RESULTS.event_occurred, Status.DIVERGED, _status_of(sol.result))
     ys = jnp.where(status == Status.SUCCESS, sol.ys, jnp.nan)
@@ -352,7 +357,7 @@ def _solve_switched(network: SwitchedNetwork, y0: Array, ts: Array, cfg: _Config
         root_finder=optx.Newton(rtol=root_rtol, atol=root_rtol * max(1.0, abs(cfg.t0), abs(cfg.t1))),
         direction=(False, None),
     )
-    kwargs = _diffrax_kwargs(cfg, dtype)
+    kwargs = _diffrax_kwargs(cfg)
     # times keep JAX's default float dtype: diffrax's event root find mixes them with Python floats
     t1 = jnp.asarray(cfg.t1)
 
@@ -368,7 +373,7 @@ def _solve_switched(network: SwitchedNetwork, y0: Array, ts: Array, cfg: _Config
             t0=t,
             t1=t1,
             y0=y,
-            args=(network.select(mode), sign, cfg.diverge_bound, network),
+            args=_Args(network.select(mode), sign, cfg.diverge_bound, network),
             saveat=diffrax.SaveAt(subs=(diffrax.SubSaveAt(ts=jnp.clip(ts, t, t1)), diffrax.SubSaveAt(t1=True))),
             event=event,
             **kwargs,
