@@ -13,6 +13,15 @@ def main(argv: list[str] | None = None) -> int:
     rep = sub.add_parser("reproduce", help="reproduce the results of Pina Filho & Dutra (figures + summary.json)")
     rep.add_argument("--out", default="cpgjax-out", help="output folder (default: %(default)s)")
     rep.add_argument("--omega", type=float, default=1.0, help="gait frequency in rad/s (default: %(default)s)")
+    rec = sub.add_parser(
+        "recovery", help="limit cycles, Floquet multipliers and recovery: hybrid vs van der Pol vs Rayleigh"
+    )
+    rec.add_argument("--out", default="cpgjax-recovery", help="output folder (default: %(default)s)")
+    rec.add_argument("--ensemble", type=int, default=512, help="perturbations per system (default: %(default)s)")
+    rec.add_argument(
+        "--periods", type=int, default=60, help="periods simulated per perturbation (default: %(default)s)"
+    )
+    rec.add_argument("--seed", type=int, default=0, help="seed of the perturbation ensemble (default: %(default)s)")
     args = parser.parse_args(argv)
     if args.command == "reproduce":
         if not args.omega > 0:
@@ -21,8 +30,17 @@ def main(argv: list[str] | None = None) -> int:
 
         summary = run(args.out, omega=args.omega)
         brief = {k: summary[k] for k in ("steady_state", "recovery", "step_length_m", "runtime_s")}
-        print(json.dumps(brief, indent=2))
-        print(f"figures and summary.json written to {args.out}", file=sys.stderr)
+    else:
+        for key in ("ensemble", "periods"):
+            if getattr(args, key) < 1:
+                parser.error(f"--{key} must be >= 1, got {getattr(args, key)}")
+        from .recovery_study import run
+
+        summary = run(args.out, ensemble=args.ensemble, periods=args.periods, seed=args.seed)
+        brief = {k: summary[k] for k in ("comparisons", "findings", "runtime_s")}
+        brief["cpg"] = {k: v for k, v in summary["cpg"].items() if k != "comparisons"}
+    print(json.dumps(brief, indent=2))
+    print(f"figures and summary.json written to {args.out}", file=sys.stderr)
     return 0
 
 

@@ -8,9 +8,7 @@ the README.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import platform
 import time
 from pathlib import Path
 
@@ -18,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import __version__
+from ._jobs import machine_info, run_job
 from .biped import step_length, walk
 from .design import target_trajectory
 from .network import HybridNetwork, SwitchedNetwork
@@ -193,13 +191,7 @@ def compute(*, omega: float = 1.0, cycles: int = 40, per_cycle: int = 400) -> Re
         "step_length_paper_m": 0.63,
         "hybrid_oscillator": hybrid_stats,
         "runtime_s": time.perf_counter() - t_start,
-        "machine": {
-            "platform": platform.platform(),
-            "python": platform.python_version(),
-            "jax": jax.__version__,
-            "devices": [str(d) for d in jax.devices()],
-            "cpgjax": __version__,
-        },
+        "machine": machine_info(),
     }
     points = {f.name: np.asarray(getattr(gait, f.name)) for f in dataclasses.fields(gait)}
     return Reproduction(
@@ -220,15 +212,4 @@ def compute(*, omega: float = 1.0, cycles: int = 40, per_cycle: int = 400) -> Re
 
 def run(out: str | Path = "cpgjax-out", **kwargs) -> dict:
     """Compute, write the figures and ``summary.json`` to ``out``, and return the summary."""
-    t_start = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    result = compute(**kwargs)
-    from . import plot  # matplotlib only here, never in the numerical core
-
-    figures = plot.reproduction_figures(result, out)
-    summary = dict(result.summary)
-    summary["figures"] = sorted(str(Path(f).name) for f in figures)
-    summary["runtime_s"] = time.perf_counter() - t_start
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
+    return run_job(compute, "reproduction_figures", out, **kwargs)

@@ -8,6 +8,11 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+#: a figure that each notebook writes at its end
+LAST_FIGURE = {
+    "01_hybrid_oscillator_cpg.ipynb": "fig10_stick_diagram.png",
+    "03_limit_cycles_and_recovery.ipynb": "isochrons.png",
+}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
@@ -18,4 +23,4 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
-    assert len(NOTEBOOKS) >= 1 and os.path.exists(tmp_path / "notebook-figures" / "fig10_stick_diagram.png")
+    assert len(NOTEBOOKS) >= 2 and os.path.exists(tmp_path / "notebook-figures" / LAST_FIGURE[path.name])
