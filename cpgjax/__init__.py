@@ -2,7 +2,7 @@
 
 __version__ = "0.1.0"
 
-from . import network, oscillators, presets  # noqa: E402
+from . import limit_cycle, network, oscillators, presets  # noqa: E402
 from .design import (  # noqa: E402
     Balance,
     DesignSpec,
@@ -14,6 +14,7 @@ from .design import (  # noqa: E402
     retune,
     target_trajectory,
 )
+from .limit_cycle import CycleStatus, Field, LimitCycle, find_limit_cycle  # noqa: E402
 from .network import HybridNetwork, SwitchedNetwork, convert_units, vector_field  # noqa: E402
 from .presets import paper_cpg, paper_cpg_spec, paper_initial_state  # noqa: E402
 from .simulate import (  # noqa: E402
@@ -28,9 +29,12 @@ from .simulate import (  # noqa: E402
 
 __all__ = [
     "Balance",
+    "CycleStatus",
     "DesignSpec",
     "DesignStatus",
+    "Field",
     "HybridNetwork",
+    "LimitCycle",
     "SimulationError",
     "Status",
     "SwitchedNetwork",
@@ -39,7 +43,9 @@ __all__ = [
     "balance",
     "convert_units",
     "design",
+    "find_limit_cycle",
     "integrate_fixed",
+    "limit_cycle",
     "network",
     "network_step",
     "oscillators",
