@@ -43,7 +43,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike
 
 from .network import HybridNetwork, SwitchedNetwork
-from .simulate import _from_rows, _lanes_last, _rows_step, _to_rows, rk4_step
+from .simulate import _cast, _from_rows, _lanes_last, _rows_step, _to_rows, rk4_step
 
 __all__ = [
     "CycleStatus",
@@ -390,8 +390,7 @@ def find_limit_cycle(
         ("tol", tol),
         ("max_newton", int(max_newton)),
     )
-    cast = jax.tree.map(lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, system)
-    cycle = _find(cast, y0, period, config, axes[:2])
+    cycle = _find(_cast(system, dtype), y0, period, config, axes[:2])
     if throw if throw is not None else axes[2] is None:
         cycle.raise_for_status()
     return cycle
@@ -585,6 +584,7 @@ def recovery(
     :func:`cpgjax.simulate`'s ``rk4`` path.
     """
     y0 = _check_lanes(system, cycle, y0, "recovery")
+    system = _cast(system, y0.dtype)  # integrate in the cycle's dtype, whatever the system's
     steps = cycle.orbit.shape[cycle.period.ndim]
     if int(periods) != periods or periods < 1:
         raise ValueError(f"recovery: periods must be a positive integer, got {periods}")

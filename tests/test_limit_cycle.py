@@ -239,3 +239,10 @@ def test_bad_input_is_named():
     failed = lc.find_limit_cycle(_linear_field(0.5), jnp.array([1.0, 0.0]), period=6.0, throw=False)
     with pytest.raises(ValueError, match="cycle was not found"):
         lc.recovery(_linear_field(0.5), failed, jnp.zeros((1, 2)))
+
+
+def test_recovery_integrates_in_the_cycles_dtype(x64):
+    net = _oscillator(0.3)  # float64 parameters under x64
+    c = lc.find_limit_cycle(net, jnp.array([[1.0], [0.0]]))  # a float32 cycle
+    out = lc.recovery(net, c, c.orbit[:4] * 1.1, periods=10)
+    assert out.time_periods.dtype == jnp.float32 and np.all(np.asarray(out.recovered))
