@@ -32,7 +32,7 @@ from ._jobs import machine_info, run_job
 from .design import DesignSpec, design
 from .limit_cycle import LimitCycle, asymptotic_phase, find_limit_cycle, perturb, recovery
 from .network import HybridNetwork, SwitchedNetwork
-from .presets import TABLE_1, paper_cpg_spec, paper_initial_state
+from .presets import PAPER_NAMES, TABLE_1, paper_cpg_spec, paper_initial_state
 from .simulate import simulate
 
 __all__ = ["BASES", "TYPES", "Study", "compute", "run"]
@@ -245,16 +245,27 @@ def compute(
             _take(cpg_systems, 0), paper, few.state, periods=min(periods, 20), tol=tol, keep_distance=True
         ).distance
     )
+    # one joint displaced at a time (the paper: the hybrid's advantage shows most at the hip)
+    per_joint = {
+        name: _ensemble(cpg_systems, cpg_cycles, key, ensemble, periods, tol, components=[j])
+        for j, name in enumerate(PAPER_NAMES)
+    }
     cpg_times, cpg_cmp = {}, {}
+    joint_cmp = {name: {} for name in PAPER_NAMES}
     for basis in BASES:
         cpg_cmp[basis] = {}
+        for name in PAPER_NAMES:
+            joint_cmp[name][basis] = {}
         for kind in TYPES:
             i = cpg_labels.index((kind, None if kind == "hybrid" else basis))
             cpg_cmp[basis][kind] = _stats(cpg_t[i], cpg_mult[i], cpg_period[i], cpg_s[i])
             cpg_times[basis, kind] = cpg_t[i]
+            for name, (times_j, shifts_j, _) in per_joint.items():
+                joint_cmp[name][basis][kind] = _stats(times_j[i], cpg_mult[i], cpg_period[i], shifts_j[i])
     cpg_summary = dict(cpg_cmp["same_eps"]["hybrid"])
     cpg_summary["floquet_multipliers_abs"] = sorted(map(float, np.abs(np.asarray(paper.multipliers))), reverse=True)
     cpg_summary["comparisons"] = cpg_cmp
+    cpg_summary["per_joint"] = joint_cmp
 
     summary = {
         "claim": (
@@ -270,7 +281,7 @@ def compute(
             "periods": periods,
             "tol_fraction_of_scale": tol,
             "perturbation": "uniform phase on the orbit samples, uniform direction of the scaled state, magnitude"
-            " uniform in [0.05, 0.5] of the cycle's scale; CPG: joint angles only",
+            " uniform in [0.05, 0.5] of the cycle's scale; CPG: joint angles only (all three, and one at a time)",
             "steps_per_period": STEPS,
             "checks_per_period": 16,
             "seed": seed,
@@ -278,7 +289,7 @@ def compute(
         "comparisons": comparisons,
         "sweep": sweep_json,
         "cpg": cpg_summary,
-        "findings": _findings(comparisons, sweep, damping, cpg_cmp),
+        "findings": _findings(comparisons, sweep, damping, cpg_cmp, joint_cmp),
         "runtime_s": time.perf_counter() - t_start,
         "machine": machine_info(),
     }
@@ -304,20 +315,23 @@ def _ratio(a, b) -> str:
     return "n/a" if a is None or b is None or a == 0 else f"{b / a:.2f}x"
 
 
-def _findings(comparisons: dict, sweep: dict, damping: tuple, cpg: dict) -> list[str]:
-    """Sentences read off the numbers: how much faster the hybrid recovers on each basis."""
+def _findings(comparisons: dict, sweep: dict, damping: tuple, cpg: dict, joints: dict) -> list[str]:
+    """Sentences read off the numbers: how much longer van der Pol and Rayleigh take to recover
+    than the hybrid on each basis, for single oscillators, the CPG, and one displaced joint."""
+
+    def ratio(table, kind):
+        return _ratio(table["hybrid"]["median_recovery_periods"], table[kind]["median_recovery_periods"])
+
     out = []
     for basis, text in (("same_eps", "with the same eps"), ("equal_total_damping", "at equal total damping")):
         for kind, name in (("vdp", "van der Pol"), ("rayleigh", "Rayleigh")):
-            h = comparisons[basis]["hybrid"]["median_recovery_periods"]
-            o = comparisons[basis][kind]["median_recovery_periods"]
             ratios = sweep[basis, kind]["median"] / sweep[basis, "hybrid"]["median"]
-            r = _ratio(h, o)
-            c = _ratio(cpg[basis]["hybrid"]["median_recovery_periods"], cpg[basis][kind]["median_recovery_periods"])
+            by_joint = ", ".join(f"{joint} {ratio(joints[joint][basis], kind)}" for joint in PAPER_NAMES)
             out.append(
-                f"{text}, {name} takes {r} the hybrid's median recovery time at damping {DEFAULT_DAMPING}"
-                f" ({np.nanmin(ratios):.2f}x to {np.nanmax(ratios):.2f}x over damping {damping[0]} to {damping[-1]});"
-                f" in the 3-oscillator CPG {c}"
+                f"{text}, {name} takes {ratio(comparisons[basis], kind)} the hybrid's median recovery time at"
+                f" damping {DEFAULT_DAMPING} ({np.nanmin(ratios):.2f}x to {np.nanmax(ratios):.2f}x over damping"
+                f" {damping[0]} to {damping[-1]}); in the 3-oscillator CPG {ratio(cpg[basis], kind)}"
+                f" (one joint displaced: {by_joint})"
             )
     return out
 

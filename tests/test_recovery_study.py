@@ -66,6 +66,9 @@ def test_cpg_entries(summary):
     assert 0.3 < cpg["median_recovery_periods"] * -math.log(cpg["floquet_multiplier"]) / math.log(0.275 / 0.02) < 1.5
     for basis in recovery_study.BASES:
         assert set(cpg["comparisons"][basis]) == set(KINDS)
+        for joint in ("theta3", "theta9", "theta12"):
+            entry = cpg["per_joint"][joint][basis]["hybrid"]
+            assert entry["recovered_fraction"] == 1.0 and entry["median_recovery_periods"] > 0
 
 
 def test_bad_arguments_are_named(capsys):
