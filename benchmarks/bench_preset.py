@@ -52,6 +52,14 @@ STEPS_TARGET = 1e10  # network-steps/s at N >= STEPS_TARGET_N on GPU
 STEPS_TARGET_N = 1_000_000
 
 
+def write_json(path: str, figures: dict) -> None:
+    """Write a benchmark's figures to ``path`` (creating its folder)."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(figures, f, indent=2)
+    print(f"wrote {path}")
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0],
@@ -417,10 +425,7 @@ def main(argv=None) -> int:
             "fast_path": rows,
             "targets": targets,
         }
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
-        print(f"wrote {args.json}")
+        write_json(args.json, out)
     return 0
 
 

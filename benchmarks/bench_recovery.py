@@ -41,7 +41,6 @@ never asserted; no throughput target is set. ``--json PATH`` writes all figures 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -53,7 +52,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_preset import environment, fmt, load_average, numpy_field  # noqa: E402
+from bench_preset import environment, fmt, load_average, numpy_field, write_json  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 import cpgjax  # noqa: E402
@@ -613,10 +612,7 @@ def main(argv=None) -> int:
             **results,
             "checks": checks,
         }
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
-        print(f"wrote {args.json}")
+        write_json(args.json, out)
     return 0
 
 

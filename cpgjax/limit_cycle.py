@@ -43,7 +43,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike
 
 from .network import HybridNetwork, SwitchedNetwork
-from .simulate import _cast, _from_rows, _lanes_last, _rows_step, _to_rows, rk4_step
+from .simulate import _cast, _from_rows, _lanes_last, _rows_step, _to_rows, raise_for_lanes, rk4_step
 
 __all__ = [
     "CycleStatus",
@@ -170,14 +170,8 @@ class LimitCycle(eqx.Module):
 
     def raise_for_status(self) -> LimitCycle:
         """Raise :class:`LimitCycleError` naming the first lane without a cycle; return ``self``."""
-        status = np.asarray(self.status)
-        if np.any(status != CycleStatus.FOUND):
-            index = tuple(int(i) for i in np.argwhere(status != CycleStatus.FOUND)[0])
-            where = f"lane {index}" if index else "the system"
-            raise LimitCycleError(
-                f"find_limit_cycle: no cycle for {where}: {CycleStatus(int(status[index])).name}"
-                f" ({int(np.sum(status != CycleStatus.FOUND))} of {max(status.size, 1)} lanes failed)"
-            )
+        message = "find_limit_cycle: no cycle for {where}: {name}"
+        raise_for_lanes(self.status, CycleStatus.FOUND, LimitCycleError, message, "the system")
         return self
 
 

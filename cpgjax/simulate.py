@@ -95,15 +95,30 @@ class Trajectory(eqx.Module):
 
     def raise_for_status(self) -> Trajectory:
         """Raise :class:`SimulationError` naming the first failed lane; return ``self`` if none."""
-        status = np.asarray(self.status)
-        if np.any(status != Status.SUCCESS):
-            index = tuple(int(i) for i in np.argwhere(status != Status.SUCCESS)[0])
-            where = f"lane {index}" if index else "the trajectory"
-            raise SimulationError(
-                f"simulate: {where} failed with status {Status(int(status[index])).name}"
-                f" ({int(np.sum(status != Status.SUCCESS))} of {max(status.size, 1)} lanes failed)"
-            )
+        raise_for_lanes(
+            self.status,
+            Status.SUCCESS,
+            SimulationError,
+            "simulate: {where} failed with status {name}",
+            "the trajectory",
+        )
         return self
+
+
+def raise_for_lanes(
+    status: ArrayLike, success: enum.IntEnum, error: type[Exception], message: str, single: str
+) -> None:
+    """Raise ``error`` if any lane's status code is not ``success``. ``message`` is formatted with
+    ``where`` (the first failed lane, or ``single`` for an unbatched status) and ``name`` (its
+    code's name); the count of failed lanes is appended."""
+    status = np.asarray(status)
+    failed = status != success
+    if np.any(failed):
+        index = tuple(int(i) for i in np.argwhere(failed)[0])
+        where = f"lane {index}" if index else single
+        name = type(success)(int(status[index])).name
+        count = f" ({int(np.sum(failed))} of {max(status.size, 1)} lanes failed)"
+        raise error(message.format(where=where, name=name) + count)
 
 
 def _axpy(y, dt, *terms):
