@@ -87,8 +87,8 @@ class Field(eqx.Module):
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
-        leaves = [x for x in jax.tree.leaves(self.params) if eqx.is_array_like(x)]
-        return jnp.shape(leaves[0]) if leaves else ()
+        shapes = [x.shape for x in jax.tree.leaves(self.params) if eqx.is_array(x)]
+        return max(shapes, key=len, default=())
 
 
 System = HybridNetwork | SwitchedNetwork | Field
@@ -305,7 +305,10 @@ def _state_ndim(system) -> int:
 def _find(system, y0, period_guess, config: tuple, axes: tuple):
     fn = lambda s, y, T: _find_one(s, y, T, **dict(config))  # noqa: E731
     if axes != (None, None):
-        fn = eqx.filter_vmap(fn, in_axes=(axes[0], axes[1], axes[0] if jnp.ndim(period_guess) else None))
+        # batched systems map every array leaf with a batch axis (a Field's scalars are shared)
+        system_axes = jax.tree.map(lambda x: 0 if eqx.is_array(x) and x.ndim else None, system)
+        in_axes = (system_axes if axes[0] is not None else None, axes[1], 0 if jnp.ndim(period_guess) else None)
+        fn = eqx.filter_vmap(fn, in_axes=in_axes)
     return fn(system, y0, period_guess)
 
 
@@ -373,6 +376,10 @@ def find_limit_cycle(
         nets = (system.negative, system.positive) if isinstance(system, SwitchedNetwork) else (system,)
         period = 2 * math.pi / (sum(net.Omega[..., k] for net in nets) / len(nets))
     period = jnp.asarray(period, dtype)
+    if period.shape not in ((), (axes[2],)):
+        raise ValueError(
+            f"find_limit_cycle: period has shape {period.shape}; expected () or ({axes[2]},), one per lane"
+        )
     if not isinstance(period, jax.core.Tracer) and not np.all(np.asarray(period) > 0):
         raise ValueError(f"find_limit_cycle: period guesses must be > 0 s, got {period}")
     tol = (1e-10 if dtype == "float64" else 1e-5) if tol is None else float(tol)

@@ -223,6 +223,8 @@ def test_bad_input_is_named():
         lc.find_limit_cycle(net, jnp.array([[1.0], [0.0]]), steps_per_period=4)
     with pytest.raises(ValueError, match="period guesses must be > 0"):
         lc.find_limit_cycle(net, jnp.array([[1.0], [0.0]]), period=-1.0)
+    with pytest.raises(ValueError, match="period has shape"):
+        lc.find_limit_cycle(net, jnp.array([[1.0], [0.0]]), period=jnp.ones(3))
     with pytest.raises(ValueError, match="reference=5"):
         lc.find_limit_cycle(net, jnp.array([[1.0], [0.0]]), reference=5)
     c = lc.find_limit_cycle(net, jnp.array([[1.0], [0.0]]))
@@ -246,3 +248,13 @@ def test_recovery_integrates_in_the_cycles_dtype(x64):
     c = lc.find_limit_cycle(net, jnp.array([[1.0], [0.0]]))  # a float32 cycle
     out = lc.recovery(net, c, c.orbit[:4] * 1.1, periods=10)
     assert out.time_periods.dtype == jnp.float32 and np.all(np.asarray(out.recovered))
+
+
+def test_batch_of_fields_with_shared_scalars(x64):
+    # omega per lane, gamma and mu shared; one period guess per lane
+    batch = lc.Field(hopf, HopfParams(gamma=GAMMA, mu=MU, omega=jnp.array([1.0, 2.0, 3.0])))
+    c = lc.find_limit_cycle(batch, jnp.array([0.3, 0.1]), period=jnp.array([6.0, 3.0, 2.0]), dtype="float64")
+    np.testing.assert_allclose(np.asarray(c.period), 2 * np.pi / np.array([1.0, 2.0, 3.0]), rtol=1e-6)  # RK4, 128 steps
+    np.testing.assert_allclose(
+        c.leading_multiplier, np.exp(-2 * GAMMA * MU * 2 * np.pi / np.array([1, 2, 3])), rtol=1e-5
+    )
