@@ -98,6 +98,11 @@ def _is_network(system) -> bool:
     return isinstance(system, (HybridNetwork, SwitchedNetwork))
 
 
+def _check_system(system, name: str) -> None:
+    if not isinstance(system, (HybridNetwork, SwitchedNetwork, Field)):
+        raise ValueError(f"{name}: system must be a network or a Field, got {type(system).__name__}")
+
+
 def _stepper(system) -> tuple[Callable, Callable, Callable]:
     """``(to_carry, step, from_carry)``: the RK4 step of a system on a loop carry, and the
     conversions from and to the flat state (``(d,)``, or ``(d, L)`` lanes-last). Networks carry
@@ -214,6 +219,13 @@ def _states(system, y: Array, dt, n: int) -> Array:
     return jnp.concatenate([y[None], jax.lax.scan(body, to_carry(y), None, length=n)[1]])
 
 
+def _half_range(ys: Array) -> Array:
+    """Each component's half-range over the states ``ys`` (``(T, d)``), kept above 1e-6 of the
+    largest (a component that barely moves must not blow up the scaled distances)."""
+    span = jnp.max(ys, 0) - jnp.min(ys, 0)
+    return 0.5 * jnp.maximum(span, 1e-6 * jnp.max(span) + jnp.finfo(ys.dtype).tiny)
+
+
 def _find_one(
     system, y0: Array, period_guess, *, steps: int, settle: int, search: int, k: int, tol: float, max_newton: int
 ):
@@ -232,8 +244,7 @@ def _find_one(
     t_cross = (index + frac) * dt
     guess_period = t_cross[last] - t_cross[second]
     guess_state = ys[last] + frac[last] * (ys[last + 1] - ys[last])
-    span = jnp.max(ys, 0) - jnp.min(ys, 0)
-    scale = jax.lax.stop_gradient(0.5 * jnp.maximum(span, 1e-6 * jnp.max(span) + jnp.finfo(dtype).tiny))
+    scale = jax.lax.stop_gradient(_half_range(ys))
     crossings = jnp.sum(down)
 
     free = np.array([i for i in range(d) if i != k])
@@ -250,13 +261,14 @@ def _find_one(
     z0 = jax.lax.stop_gradient(jnp.where(jnp.isfinite(z0), z0, 0.0))
     sol = optx.root_find(residual, optx.Newton(rtol=tol, atol=tol), z0, args=system, max_steps=max_newton, throw=False)
     state, period = unpack(sol.value)
-    orbit = _states(system, state, period / steps, steps - 1)
-    mismatch = jnp.max(jnp.abs(residual(sol.value, system)))
+    around = _states(system, state, period / steps, steps)  # the orbit, and flow_T(state) last
+    orbit = around[:-1]
+    mismatch = jnp.max(jnp.abs((around[-1] - state) / scale))
     monodromy = jax.jacfwd(lambda y: _flow(system, y, period, steps))(state)
-    orbit_span = jnp.max(orbit, 0) - jnp.min(orbit, 0)
+    orbit_scale = _half_range(orbit)
     finite = jnp.all(jnp.isfinite(ys)) & jnp.all(jnp.isfinite(orbit)) & jnp.all(jnp.isfinite(monodromy))
     # an equilibrium is a fixed point of every flow_T: Newton may land there from a spiral
-    oscillates = (crossings >= 2) & (jnp.max(orbit_span) > 1e-3 * jnp.max(span))
+    oscillates = (crossings >= 2) & (jnp.max(orbit_scale) > 1e-3 * jnp.max(scale))
     converged = (sol.result == optx.RESULTS.successful) & (period > 0) & (mismatch < 1e3 * tol)
     status = jnp.where(
         ~finite,
@@ -266,7 +278,6 @@ def _find_one(
         ),
     ).astype(jnp.int32)
     ok = status == CycleStatus.FOUND
-    orbit_scale = 0.5 * jnp.maximum(orbit_span, 1e-6 * jnp.max(orbit_span) + jnp.finfo(dtype).tiny)
 
     def masked(x):
         return jnp.where(ok, x, jnp.nan)
@@ -348,8 +359,7 @@ def find_limit_cycle(
         throw: raise :class:`LimitCycleError` if no cycle is found. Default: raise for a single
             system, return per-lane :class:`CycleStatus` for a batch.
     """
-    if not isinstance(system, (HybridNetwork, SwitchedNetwork, Field)):
-        raise ValueError(f"find_limit_cycle: system must be a network or a Field, got {type(system).__name__}")
+    _check_system(system, "find_limit_cycle")
     if dtype not in ("float32", "float64"):
         raise ValueError(f"find_limit_cycle: dtype must be 'float32' or 'float64', got {dtype!r}")
     if dtype == "float64" and not jax.config.read("jax_enable_x64"):
@@ -547,8 +557,7 @@ def _evolve(system, cycle: LimitCycle, y0: Array, phase0, *, periods: int, check
 
 
 def _check_lanes(system, cycle: LimitCycle, y0: Array, name: str) -> Array:
-    if not isinstance(system, (HybridNetwork, SwitchedNetwork, Field)):
-        raise ValueError(f"{name}: system must be a network or a Field, got {type(system).__name__}")
+    _check_system(system, name)
     shape = cycle.state.shape[cycle.period.ndim :]
     y0 = jnp.asarray(y0, cycle.state.dtype)
     if y0.shape[1:] != shape:
