@@ -76,11 +76,16 @@ def _take(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
 
+def _quartiles(times: np.ndarray) -> np.ndarray:
+    """Quartiles of recovery times over the last axis, a lane that never recovers (NaN) counting
+    as infinitely slow."""
+    return np.percentile(np.where(np.isnan(times), np.inf, times), [25, 50, 75], axis=-1)
+
+
 def _stats(times: np.ndarray, cycle_multiplier: float, period: float, shifts: np.ndarray) -> dict:
     """Median and IQR of recovery times in periods; lanes that never recover count as infinite
     (reported as null when a quantile falls on them)."""
-    censored = np.where(np.isnan(times), np.inf, times)
-    q25, q50, q75 = np.percentile(censored, [25, 50, 75])
+    q25, q50, q75 = _quartiles(times)
 
     def finite(x):
         return float(x) if np.isfinite(x) else None
@@ -110,7 +115,7 @@ def _ensemble(systems, cycles: LimitCycle, key, size: int, periods: int, tol: fl
         jax.tree.map(repeat, systems), jax.tree.map(repeat, cycles), states, phase0=phase0, periods=periods, tol=tol
     )
     shape = (count, size)
-    return np.asarray(rec.time_periods).reshape(shape), np.asarray(rec.phase_shift).reshape(shape), draws[0]
+    return np.asarray(rec.time_periods).reshape(shape), np.asarray(rec.phase_shift).reshape(shape)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,7 +166,7 @@ def compute(
     systems = _stack(nets)
     start = jnp.broadcast_to(jnp.array([[0.8 * AMPLITUDE_DEG], [0.0]]), (len(nets), 2, 1))
     cycles = find_limit_cycle(systems, start, period=T, steps_per_period=STEPS, throw=True)
-    times, shifts, draw = _ensemble(systems, cycles, key, ensemble, periods, tol)
+    times, shifts = _ensemble(systems, cycles, key, ensemble, periods, tol)
     multiplier = np.asarray(cycles.leading_multiplier)
     period = np.asarray(cycles.period)
 
@@ -169,33 +174,16 @@ def compute(
         return labels.index((kind, None if kind == "hybrid" else basis, d))
 
     comparisons, sweep = {}, {}
+    sweep_json = {"damping": list(damping)}
     for basis in BASES:
-        comparisons[basis] = {}
+        comparisons[basis], sweep_json[basis] = {}, {}
         for kind in TYPES:
             idx = [row(kind, basis, d) for d in damping]
-            censored = np.where(np.isnan(times[idx]), np.inf, times[idx])
-            q25, q50, q75 = np.percentile(censored, [25, 50, 75], axis=-1)
+            entries = [_stats(times[i], multiplier[i], period[i], shifts[i]) for i in idx]
+            sweep_json[basis][kind] = entries
+            comparisons[basis][kind] = entries[damping.index(DEFAULT_DAMPING)]
+            q25, q50, q75 = _quartiles(times[idx])
             sweep[basis, kind] = {"median": q50, "q25": q25, "q75": q75, "multiplier": multiplier[idx]}
-            i = row(kind, basis, DEFAULT_DAMPING)
-            comparisons[basis][kind] = _stats(times[i], multiplier[i], period[i], shifts[i])
-    sweep_json = {
-        "damping": list(damping),
-        **{
-            basis: {
-                kind: [
-                    _stats(
-                        times[row(kind, basis, d)],
-                        multiplier[row(kind, basis, d)],
-                        period[row(kind, basis, d)],
-                        shifts[row(kind, basis, d)],
-                    )
-                    for d in damping
-                ]
-                for kind in TYPES
-            }
-            for basis in BASES
-        },
-    }
 
     # --- one perturbed trajectory per kind at the default damping (basis same_eps), for the figure
     orbits, paths, path_distance = {}, {}, {}
@@ -228,14 +216,13 @@ def compute(
 
     # --- the paper's CPG and its van der Pol and Rayleigh counterparts (joint angles perturbed)
     cpg_labels = [("hybrid", None)] + [(k, b) for k in ("vdp", "rayleigh") for b in BASES]
-    cpg_cycles = []
-    for kind, basis in cpg_labels:  # one compile serves all five (same shapes)
-        net = _cpg(kind, basis or "same_eps", omega)
-        cpg_cycles.append(find_limit_cycle(net, paper_initial_state(), period=T, steps_per_period=STEPS, throw=True))
-    cpg_systems = _stack([_cpg(k, b or "same_eps", omega) for k, b in cpg_labels])
-    cpg_cycles = _stack(cpg_cycles)
+    cpg_nets = [_cpg(kind, basis or "same_eps", omega) for kind, basis in cpg_labels]
+    cpg_cycles = _stack(  # one at a time: one compile serves all five (same shapes)
+        [find_limit_cycle(net, paper_initial_state(), period=T, steps_per_period=STEPS, throw=True) for net in cpg_nets]
+    )
+    cpg_systems = _stack(cpg_nets)
     angles = np.arange(3)
-    cpg_t, cpg_s, _ = _ensemble(cpg_systems, cpg_cycles, key, ensemble, periods, tol, components=angles)
+    cpg_t, cpg_s = _ensemble(cpg_systems, cpg_cycles, key, ensemble, periods, tol, components=angles)
     cpg_mult = np.asarray(cpg_cycles.leading_multiplier)
     cpg_period = np.asarray(cpg_cycles.period)
     paper = _take(cpg_cycles, 0)
@@ -260,7 +247,7 @@ def compute(
             i = cpg_labels.index((kind, None if kind == "hybrid" else basis))
             cpg_cmp[basis][kind] = _stats(cpg_t[i], cpg_mult[i], cpg_period[i], cpg_s[i])
             cpg_times[basis, kind] = cpg_t[i]
-            for name, (times_j, shifts_j, _) in per_joint.items():
+            for name, (times_j, shifts_j) in per_joint.items():
                 joint_cmp[name][basis][kind] = _stats(times_j[i], cpg_mult[i], cpg_period[i], shifts_j[i])
     cpg_summary = dict(cpg_cmp["same_eps"]["hybrid"])
     cpg_summary["floquet_multipliers_abs"] = sorted(map(float, np.abs(np.asarray(paper.multipliers))), reverse=True)
