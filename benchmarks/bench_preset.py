@@ -138,23 +138,26 @@ def run_fast(net, y0, *, t1, dt0, ts=None):
     return sol
 
 
-def time_fast(net, y0_np: np.ndarray, *, t1: float, dt0: float, repeats: int) -> dict:
-    y0 = jax.device_put(jnp.asarray(y0_np, jnp.float32))  # transfer outside the timed calls
-    jax.block_until_ready(y0)
+def time_calls(fn, repeats: int) -> tuple[object, dict]:
+    """First call (compile + run) and the best of ``repeats`` warm calls, each ended by
+    ``block_until_ready``."""
     start = time.perf_counter()
-    sol = run_fast(net, y0, t1=t1, dt0=dt0)
+    out = jax.block_until_ready(fn())
     first = time.perf_counter() - start
     warm = []
     for _ in range(repeats):
         start = time.perf_counter()
-        sol = run_fast(net, y0, t1=t1, dt0=dt0)
+        out = jax.block_until_ready(fn())
         warm.append(time.perf_counter() - start)
+    return out, {"first_s": first, "warm_s": min(warm), "warm_all_s": warm, "compile_s": first - min(warm)}
+
+
+def time_fast(net, y0_np: np.ndarray, *, t1: float, dt0: float, repeats: int) -> dict:
+    y0 = jax.device_put(jnp.asarray(y0_np, jnp.float32))  # transfer outside the timed calls
+    jax.block_until_ready(y0)
+    sol, timing = time_calls(lambda: run_fast(net, y0, t1=t1, dt0=dt0), repeats)
     status = np.asarray(sol.status)
-    return {
-        "first_s": first,
-        "warm_s": min(warm),
-        "warm_all_s": warm,
-        "compile_s": first - min(warm),
+    return timing | {
         "failures": int(np.sum(status != cpgjax.Status.SUCCESS)),
         "final": np.asarray(sol.ys[:, -1], np.float64),  # (N, 2, n_osc)
     }

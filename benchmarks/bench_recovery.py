@@ -52,7 +52,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_preset import environment, fmt, load_average, numpy_field, write_json  # noqa: E402
+from bench_preset import environment, fmt, load_average, numpy_field, time_calls, write_json  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 import cpgjax  # noqa: E402
@@ -122,20 +122,6 @@ def parse_args(argv=None) -> argparse.Namespace:
         if not getattr(args, name) > 0:
             parser.error(f"--{name.replace('_', '-')} must be > 0, got {getattr(args, name)}")
     return args
-
-
-def time_calls(fn, repeats: int) -> tuple[object, dict]:
-    """First call (compile + run) and the best of ``repeats`` warm calls, each ended by
-    ``block_until_ready``."""
-    start = time.perf_counter()
-    out = jax.block_until_ready(fn())
-    first = time.perf_counter() - start
-    warm = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        warm.append(time.perf_counter() - start)
-    return out, {"first_s": first, "warm_s": min(warm), "warm_all_s": warm, "compile_s": first - min(warm)}
 
 
 def quartiles(x: np.ndarray) -> dict:
