@@ -22,8 +22,36 @@ def main(argv: list[str] | None = None) -> int:
         "--periods", type=int, default=60, help="periods simulated per perturbation (default: %(default)s)"
     )
     rec.add_argument("--seed", type=int, default=0, help="seed of the perturbation ensemble (default: %(default)s)")
+    fit = sub.add_parser("fit", help="fit CPG networks to gait data (without --data: the built-in normative gait)")
+    fit.add_argument("--data", help="a file or folder of gait data (default: built-in Winter curves)")
+    fit.add_argument("--format", choices=("winter", "fukuchi", "csv"), help="format of --data")
+    fit.add_argument("--joints", help="comma-separated joints to fit, e.g. hip,knee,ankle (default: all)")
+    fit.add_argument("--model", default="extended", help="paper or extended (default: %(default)s)")
+    fit.add_argument("--unit", default="deg", help="angle unit of csv data: deg or rad (default: %(default)s)")
+    fit.add_argument("--batch-size", type=int, default=256, help="targets per batch (default: %(default)s)")
+    fit.add_argument("--steps", type=int, help="optimiser iterations (default: FitConfig's)")
+    fit.add_argument("--out", default="cpgjax-fit", help="output folder (default: %(default)s)")
     args = parser.parse_args(argv)
-    if args.command == "reproduce":
+    if args.command == "fit":
+        from .fit_job import run
+
+        if args.batch_size < 1 or (args.steps is not None and args.steps < 1):
+            parser.error("--batch-size and --steps must be >= 1")
+        try:
+            summary = run(
+                args.out,
+                data=args.data,
+                fmt=args.format,
+                joints=args.joints.split(",") if args.joints else None,
+                model=args.model,
+                unit=args.unit,
+                batch_size=args.batch_size,
+                steps=args.steps,
+            )
+        except ValueError as err:
+            parser.error(str(err))
+        brief = {k: summary[k] for k in ("targets", "wall_time_s")}
+    elif args.command == "reproduce":
         if not args.omega > 0:
             parser.error(f"--omega must be > 0 rad/s, got {args.omega}")
         from .reproduce import run

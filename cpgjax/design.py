@@ -11,11 +11,17 @@ For an oscillator ``h`` at ``nu_h = n_h omega`` the first-harmonic balance of eq
               + (omega / (2 A_h)) sum_j c_product[h, j] [2 n_j = n_h] n_j A_j^2 sin(alpha_h - 2 alpha_j)
 
 and, with Hebisch's relation ``q_h = eps_h p_h / (delta_h nu_h^2)`` (eqs. 8, 25, 28, 31),
-``p_h = ((eps_h + delta_h) A_h + C_h) / (eps_h A_h^3)``. With all ``n = 1`` these are eqs. (8)-(10);
-with ``n_h = 2``, ``n_i = 1`` eqs. (15)-(16); with the paper's graph and ``alpha = 0`` eqs. (23)-(31)
-(:func:`paper_design`). A pure van der Pol oscillator (``delta = 0``) gets
-``p = 4 (eps A + C) / (eps A^3)``, a pure Rayleigh one (``eps = 0``)
-``q = 4 (delta A + C) / (3 delta nu^2 A^3)``.
+``p_h = ((eps_h + delta_h) A_h + C_h) / (eps_h A_h^3)``. A mixed edge ``c theta_j' x_k`` into ``h``
+(:mod:`cpgjax.network`) adds ``s c n_j A_j A_k cos(d) / (2 n_h)`` to ``C_h`` and
+``s c omega n_j A_j A_k sin(d) / (2 A_h)`` to ``Omega_h^2`` when its frequencies combine to
+``n_h``: ``n_j + n_k = n_h`` (``d = alpha_h - alpha_j - alpha_k``, ``s = 1``), ``n_j - n_k = n_h``
+(``d = alpha_h - alpha_j + alpha_k``, ``s = 1``) or ``n_k - n_j = n_h``
+(``d = alpha_h - alpha_k + alpha_j``, ``s = -1``); with ``j = k`` this is the product term above.
+
+With all ``n = 1`` these are eqs. (8)-(10); with ``n_h = 2``, ``n_i = 1`` eqs. (15)-(16); with the
+paper's graph and ``alpha = 0`` eqs. (23)-(31) (:func:`paper_design`). A pure van der Pol
+oscillator (``delta = 0``) gets ``p = 4 (eps A + C) / (eps A^3)``, a pure Rayleigh one
+(``eps = 0``) ``q = 4 (delta A + C) / (3 delta nu^2 A^3)``.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike
 
-from .network import HybridNetwork, SwitchedNetwork
+from .network import HybridNetwork, SwitchedNetwork, check_mixed
 
 __all__ = [
     "Balance",
@@ -80,10 +86,12 @@ class DesignSpec(eqx.Module):
     delta: Array
     c_velocity: Array
     c_product: Array
+    c_mixed: Array
     omega: Array
     ratio: tuple[int, ...] = eqx.field(static=True)
     names: tuple[str, ...] = eqx.field(static=True)
     unit: str = eqx.field(static=True, default="deg")
+    mixed: tuple[tuple[int, int, int], ...] = eqx.field(static=True, default=())
 
     def __init__(
         self,
@@ -97,6 +105,8 @@ class DesignSpec(eqx.Module):
         phase: ArrayLike | None = None,
         c_velocity: ArrayLike | None = None,
         c_product: ArrayLike | None = None,
+        mixed: tuple[tuple[int, int, int], ...] = (),
+        c_mixed: ArrayLike | None = None,
         names: tuple[str, ...] | None = None,
         unit: str = "deg",
     ):
@@ -116,6 +126,12 @@ class DesignSpec(eqx.Module):
             if value.shape[-2:] != (n, n):
                 raise ValueError(f"DesignSpec: {key} has shape {value.shape}, expected (..., {n}, {n})")
             arrays[key] = value
+        self.mixed = check_mixed(mixed, n, "DesignSpec")
+        lead = arrays["amplitude"].shape[:-1]
+        c_mixed = jnp.zeros(lead + (len(self.mixed),)) if c_mixed is None else jnp.asarray(c_mixed, dtype=float)
+        if c_mixed.shape[-1:] != (len(self.mixed),):
+            raise ValueError(f"DesignSpec: c_mixed has shape {c_mixed.shape}, expected (..., {len(self.mixed)})")
+        arrays["c_mixed"] = c_mixed
         for key in ("eps", "delta"):
             if not isinstance(arrays[key], jax.core.Tracer) and np.any(np.asarray(arrays[key]) < 0):
                 raise ValueError(f"DesignSpec: {key} must be >= 0, got {arrays[key]}")
@@ -189,6 +205,19 @@ def _balance_raw(spec: DesignSpec) -> Balance:
         - nu / safe_A * jnp.sum(cv * same * Aj * jnp.sin(d_same), -1)
         + omega / (2 * safe_A) * jnp.sum(cp * double * ratio[None, :] * Aj**2 * jnp.sin(d_double), -1)
     )
+    for e, (h, j, k) in enumerate(spec.mixed):
+        n_h, n_j, n_k = spec.ratio[h], spec.ratio[j], spec.ratio[k]
+        if n_j + n_k == n_h:
+            sign, d = 1.0, alpha[h] - alpha[j] - alpha[k]
+        elif n_j - n_k == n_h:
+            sign, d = 1.0, alpha[h] - alpha[j] + alpha[k]
+        elif n_k - n_j == n_h:
+            sign, d = -1.0, alpha[h] - alpha[k] + alpha[j]
+        else:
+            continue  # no component at the oscillator's own frequency
+        pre = sign * spec.c_mixed[e] * n_j * A[j] * A[k] / 2
+        coupling = coupling.at[h].add(pre * jnp.cos(d) / n_h)
+        Omega2 = Omega2.at[h].add(omega * pre * jnp.sin(d) / safe_A[h])
     safe_eps = jnp.where(eps == 0, 1.0, eps)
     safe_delta = jnp.where(delta == 0, 1.0, delta)
     A3 = safe_A**3
@@ -247,6 +276,8 @@ def _network(spec: DesignSpec, result: Balance) -> HybridNetwork:
         offset=spec.offset,
         c_velocity=spec.c_velocity,
         c_product=spec.c_product,
+        mixed=spec.mixed,
+        c_mixed=spec.c_mixed,
         names=spec.names,
         unit=spec.unit,
     )

@@ -103,30 +103,34 @@ def _check_system(system, name: str) -> None:
         raise ValueError(f"{name}: system must be a network or a Field, got {type(system).__name__}")
 
 
-def _stepper(system) -> tuple[Callable, Callable, Callable]:
+def _stepper(system, vector: bool = False) -> tuple[Callable, Callable, Callable]:
     """``(to_carry, step, from_carry)``: the RK4 step of a system on a loop carry, and the
     conversions from and to the flat state (``(d,)``, or ``(d, L)`` lanes-last). Networks carry
     their state as rows, one array per component, which XLA fuses into few kernels per step
-    (stacking the rows at every step makes a long loop about 30 times slower on CPU)."""
+    (stacking the rows at every step makes a long loop about 30 times slower on CPU); with
+    ``vector`` as two arrays ``(n, ...)`` of angles and velocities, whose derivatives compile
+    many times faster (see :func:`cpgjax.network.accelerations`)."""
     if isinstance(system, Field):
         return (lambda y: y), (lambda y, dt: rk4_step(system.field, 0.0, y, dt, system.params)), (lambda y: y)
     n = system.n
 
     def to_rows(y):
-        return _to_rows(y.reshape((2, n) + y.shape[1:]))
+        y = y.reshape((2, n) + y.shape[1:])
+        return (y[0], y[1]) if vector else _to_rows(y)
 
     def from_rows(rows):
-        y = _from_rows(rows)
+        y = jnp.stack(rows) if vector else _from_rows(rows)
         return y.reshape((2 * n,) + y.shape[2:])
 
     return to_rows, (lambda rows, dt: _rows_step(system, 0.0, rows, dt)), from_rows
 
 
-def _advance(system, y: Array, dt, steps: int, *, remat: bool = False) -> Array:
+def _advance(system, y: Array, dt, steps: int, *, remat: bool = False, vector: bool = True) -> Array:
     """``steps`` RK4 steps of ``dt`` seconds from the flat state ``y``. With ``remat`` each step is
     rematerialised (``jax.checkpoint``): linearising the loop then stores only the states, which
-    cuts the compile time of a switched network's Newton solve about fourfold on CPU."""
-    to_carry, step, from_carry = _stepper(system)
+    cuts the compile time of a switched network's Newton solve about fourfold on CPU. ``vector``:
+    the carry layout of :func:`_stepper` (rows for long runs of many lanes)."""
+    to_carry, step, from_carry = _stepper(system, vector)
     if remat:
         step = jax.checkpoint(step)
     return from_carry(jax.lax.fori_loop(0, steps, lambda _, c: step(c, dt), to_carry(y)))
@@ -208,9 +212,9 @@ def _section_value(system, k: int):
     return (system.negative if isinstance(system, SwitchedNetwork) else system).offset[k]
 
 
-def _states(system, y: Array, dt, n: int) -> Array:
+def _states(system, y: Array, dt, n: int, vector: bool = True) -> Array:
     """``y`` and the ``n`` RK4 states after it, shape ``(n + 1,) + y.shape``."""
-    to_carry, step, from_carry = _stepper(system)
+    to_carry, step, from_carry = _stepper(system, vector)
 
     def body(c, _):
         c = step(c, dt)
@@ -530,7 +534,7 @@ def _evolve(system, cycle: LimitCycle, y0: Array, phase0, *, periods: int, check
 
     def check(carry, i):
         y, last_out, alive = carry
-        y = _advance(system, y, dt, per_check)
+        y = _advance(system, y, dt, per_check, vector=False)
         alive = alive & jnp.all(jnp.isfinite(y), axis=0)
         dist, _ = _project(orbit, scale, y)
         last_out = jnp.where(dist > tol, i, last_out)

@@ -6,11 +6,18 @@ velocities ``theta_i'``. Oscillator ``i`` obeys (eq. 11, with the same-frequency
     theta_i'' = eps_i (1 - p_i x_i^2) theta_i' + delta_i (1 - q_i theta_i'^2) theta_i'
                 - Omega_i^2 x_i
                 + sum_j c_velocity[i, j] (theta_i' - theta_j')
-                + sum_j c_product[i, j] theta_j' x_j,            x_i = theta_i - theta_i0
+                + sum_j c_product[i, j] theta_j' x_j
+                + sum_e c_mixed[e] theta_j' x_k   (edges e = (i, j, k) of ``mixed``),
+    x_i = theta_i - theta_i0
 
 Zero entries of the coupling matrices are absent edges, so any coupling graph is a pair of
-``(n, n)`` matrices. A :class:`SwitchedNetwork` holds two parameter sets and selects one by the
-sign of a scheduling signal (the velocity or angle of one oscillator): the paper's two half-cycles
+``(n, n)`` matrices. ``mixed`` extends eq. (11)'s product coupling to two different sources
+``j != k``: the product of oscillators at ``n_j omega`` and ``n_k omega`` forces at
+``(n_j + n_k) omega`` and ``|n_j - n_k| omega``, which locks an oscillator at three times the gait
+frequency to those at one and two times it (eq. 11 alone only doubles frequencies).
+
+A :class:`SwitchedNetwork` holds two parameter sets and selects one by the sign of a scheduling
+signal (the velocity or angle of one oscillator): the paper's two half-cycles
 of Table 2, selected by the sign of the hip velocity.
 """
 
@@ -21,6 +28,7 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from .oscillators import hybrid_acceleration
@@ -29,7 +37,9 @@ __all__ = [
     "HybridNetwork",
     "SwitchedNetwork",
     "convert_units",
+    "schedule_rate",
     "schedule_signal",
+    "time_scale",
     "vector_field",
 ]
 
@@ -42,7 +52,8 @@ class HybridNetwork(eqx.Module):
     Vectors have shape ``(n,)`` and coupling matrices ``(n, n)``; a batch of networks carries a
     leading batch axis on every array (``(B, n)``, ``(B, n, n)``). ``unit`` is the angle unit of
     ``offset`` and of the states the network integrates (``"deg"`` or ``"rad"``); time is in
-    seconds.
+    seconds. ``mixed`` (static) lists edges ``(i, j, k)``, each adding ``c_mixed[e] theta_j' x_k``
+    to oscillator ``i``; ``c_mixed`` has shape ``(..., len(mixed))``.
     """
 
     eps: Array
@@ -53,8 +64,10 @@ class HybridNetwork(eqx.Module):
     offset: Array
     c_velocity: Array
     c_product: Array
+    c_mixed: Array
     names: tuple[str, ...] = eqx.field(static=True)
     unit: str = eqx.field(static=True, default="deg")
+    mixed: tuple[tuple[int, int, int], ...] = eqx.field(static=True, default=())
 
     def __init__(
         self,
@@ -67,6 +80,8 @@ class HybridNetwork(eqx.Module):
         offset: ArrayLike,
         c_velocity: ArrayLike | None = None,
         c_product: ArrayLike | None = None,
+        mixed: tuple[tuple[int, int, int], ...] = (),
+        c_mixed: ArrayLike | None = None,
         names: tuple[str, ...] | None = None,
         unit: str = "deg",
     ):
@@ -95,6 +110,14 @@ class HybridNetwork(eqx.Module):
             if value.shape != matrix_shape:
                 raise ValueError(f"HybridNetwork: {key} has shape {value.shape}, expected {matrix_shape}")
             matrices[key] = value
+        mixed = check_mixed(mixed, n, "HybridNetwork")
+        c_mixed = jnp.zeros(vectors["eps"].shape[:-1] + (len(mixed),)) if c_mixed is None else jnp.asarray(c_mixed)
+        if c_mixed.shape != vectors["eps"].shape[:-1] + (len(mixed),):
+            raise ValueError(
+                f"HybridNetwork: c_mixed has shape {c_mixed.shape}, expected"
+                f" {vectors['eps'].shape[:-1] + (len(mixed),)} (one value per mixed edge)"
+            )
+        matrices["c_mixed"] = c_mixed
         names = tuple(f"x{i}" for i in range(n)) if names is None else tuple(names)
         if len(names) != n:
             raise ValueError(f"HybridNetwork: {len(names)} names {names} for {n} oscillators")
@@ -104,6 +127,7 @@ class HybridNetwork(eqx.Module):
             setattr(self, key, value)
         self.names = names
         self.unit = unit
+        self.mixed = mixed
 
     @property
     def n(self) -> int:
@@ -116,6 +140,19 @@ class HybridNetwork(eqx.Module):
         return self.eps.shape[:-1]
 
 
+def check_mixed(mixed, n: int, name: str) -> tuple[tuple[int, int, int], ...]:
+    """Validate the mixed-product edges ``(i, j, k)`` (term ``c theta_j' x_k`` in oscillator i)."""
+    edges = tuple(tuple(int(v) for v in edge) for edge in mixed)
+    for edge in edges:
+        if len(edge) != 3 or not all(0 <= v < n for v in edge):
+            raise ValueError(f"{name}: mixed edge {edge} must be three oscillator indices in [0, {n})")
+        if edge[1] == edge[2]:
+            raise ValueError(f"{name}: mixed edge {edge} has j == k; that term is c_product[{edge[0]}, {edge[1]}]")
+    if len(set(edges)) != len(edges):
+        raise ValueError(f"{name}: mixed edges {edges} repeat an edge")
+    return edges
+
+
 class SwitchedNetwork(eqx.Module):
     """Two parameter sets of one network, selected by the sign of a scheduling signal.
 
@@ -123,19 +160,27 @@ class SwitchedNetwork(eqx.Module):
     zero. The signal is the ``signal`` (``"velocity"`` or ``"angle"``) of oscillator
     ``signal_index``. For the paper's CPG the signal is the hip velocity: the first half-cycle of
     Table 2 (``0 < omega t <= pi``, hip velocity negative) is ``negative``.
+
+    ``switch_phase`` (radians, one value per network, default 0) moves the switches along the
+    cycle of a velocity signal: the signal becomes
+    ``cos(phi) theta_s' + sin(phi) Omega_s (theta_s - theta_s0)`` (``Omega_s`` and ``theta_s0`` of
+    the ``negative`` set), a line through the centre of the oscillator's phase plane turned by
+    ``phi``. On a cycle ``theta_s = theta_s0 + A cos(omega t)`` with ``Omega_s = omega`` it is
+    ``-A omega sin(omega t - phi)``: both switches come ``phi / omega`` seconds later.
     """
 
     negative: HybridNetwork
     positive: HybridNetwork
     signal_index: int = eqx.field(static=True)
     signal: str = eqx.field(static=True, default="velocity")
+    switch_phase: Array = eqx.field(default=None, converter=lambda x: x if x is None else jnp.asarray(x, float))
 
     def __check_init__(self):
         a, b = self.negative, self.positive
-        if (a.names, a.unit) != (b.names, b.unit):
+        if (a.names, a.unit, a.mixed) != (b.names, b.unit, b.mixed):
             raise ValueError(
-                "SwitchedNetwork: both parameter sets need the same names and unit, got "
-                f"{a.names}/{a.unit} and {b.names}/{b.unit}"
+                "SwitchedNetwork: both parameter sets need the same names, unit and mixed edges, got "
+                f"{a.names}/{a.unit}/{a.mixed} and {b.names}/{b.unit}/{b.mixed}"
             )
         if a.batch_shape != b.batch_shape:
             raise ValueError(f"SwitchedNetwork: batch shapes differ: {a.batch_shape} and {b.batch_shape}")
@@ -143,6 +188,8 @@ class SwitchedNetwork(eqx.Module):
             raise ValueError(f"SwitchedNetwork: signal_index={self.signal_index} is not an oscillator of {a.names}")
         if self.signal not in ("velocity", "angle"):
             raise ValueError(f"SwitchedNetwork: signal must be 'velocity' or 'angle', got {self.signal!r}")
+        if self.switch_phase is not None and self.signal != "velocity":
+            raise ValueError("SwitchedNetwork: switch_phase needs signal='velocity'")
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -174,17 +221,41 @@ class SwitchedNetwork(eqx.Module):
 def schedule_signal(network: SwitchedNetwork, y) -> Array:
     """The scheduling signal of a switched network at state ``y``: an array ``(2, n, ...)`` or
     the rows ``(thetas, dthetas)`` of the fixed-step integrator."""
-    return y[1 if network.signal == "velocity" else 0][network.signal_index]
+    i = network.signal_index
+    if network.signal == "angle":
+        return y[0][i]
+    if network.switch_phase is None:
+        return y[1][i]
+    phi, ref = network.switch_phase, network.negative
+    return jnp.cos(phi) * y[1][i] + jnp.sin(phi) * ref.Omega[i] * (y[0][i] - ref.offset[i])
 
 
-def accelerations(net: HybridNetwork, theta, dtheta) -> tuple:
-    """Eq. (11) with the coupling of eq. (5), oscillator by oscillator.
+def schedule_rate(network: SwitchedNetwork, dy) -> Array:
+    """The rate of change of the scheduling signal for a state derivative ``dy`` (same layouts as
+    :func:`schedule_signal`): the signal is affine in the state, so this is its linear part."""
+    i = network.signal_index
+    if network.signal == "angle":
+        return dy[0][i]
+    if network.switch_phase is None:
+        return dy[1][i]
+    phi = network.switch_phase
+    return jnp.cos(phi) * dy[1][i] + jnp.sin(phi) * network.negative.Omega[i] * dy[0][i]
 
-    ``theta`` and ``dtheta`` are sequences of ``n`` arrays of one shape (scalars, or one value per
-    lane); ``net``'s entries ``net.eps[i]``, ``net.c_velocity[i][j]``... broadcast against them (for
-    lanes-last batches they carry the lanes as their last axis). Returns the ``n`` accelerations.
-    Keeping the state as rows lets XLA fuse a whole integration step into a few kernels.
+
+def accelerations(net: HybridNetwork, theta, dtheta):
+    """Eq. (11) with the coupling of eq. (5).
+
+    Two layouts. Rows: ``theta`` and ``dtheta`` are sequences of ``n`` arrays of one shape
+    (scalars, or one value per lane), ``net``'s entries ``net.eps[i]``, ``net.c_velocity[i][j]``...
+    broadcast against them (for lanes-last batches they carry the lanes as their last axis), and
+    the ``n`` accelerations come back as a tuple, oscillator by oscillator: XLA fuses a whole
+    integration step of rows into a few kernels, the fastest layout for long runs. Vectors:
+    ``theta`` and ``dtheta`` are arrays ``(n, ...)`` and so is the result; a handful of array
+    operations whatever ``n``, which keeps the derivative of a long loop quick to compile (the
+    fitting engine's layout).
     """
+    if not isinstance(theta, (tuple, list)):
+        return _accelerations_vector(net, theta, dtheta)
     n = len(theta)
     x = [theta[j] - net.offset[j] for j in range(n)]
     out = []
@@ -197,7 +268,23 @@ def accelerations(net: HybridNetwork, theta, dtheta) -> tuple:
                 a = a + net.c_velocity[i][j] * (dtheta[i] - dtheta[j])
             a = a + net.c_product[i][j] * dtheta[j] * x[j]
         out.append(a)
+    for e, (i, j, k) in enumerate(net.mixed):
+        out[i] = out[i] + net.c_mixed[e] * dtheta[j] * x[k]
     return tuple(out)
+
+
+def _accelerations_vector(net: HybridNetwork, theta: Array, dtheta: Array) -> Array:
+    n = theta.shape[0]
+    x = theta - net.offset
+    off = jnp.reshape(1.0 - jnp.eye(n), (n, n) + (1,) * (theta.ndim - 1))
+    cv = net.c_velocity * off
+    a = hybrid_acceleration(theta, dtheta, net.eps, net.p, net.delta, net.q, net.Omega, net.offset)
+    a = a + jnp.sum(cv, 1) * dtheta - jnp.einsum("ij...,j...->i...", cv, dtheta)
+    a = a + jnp.einsum("ij...,j...->i...", net.c_product, dtheta * x)
+    if net.mixed:
+        i, j, k = (np.asarray(v) for v in zip(*net.mixed, strict=True))
+        a = a.at[i].add(net.c_mixed * dtheta[j] * x[k])
+    return a
 
 
 def vector_field(t, y: Array, network: HybridNetwork | SwitchedNetwork) -> Array:
@@ -218,7 +305,7 @@ def convert_units(network: HybridNetwork | SwitchedNetwork, unit: str) -> Hybrid
     """The same network with angles in ``unit`` (``"deg"`` or ``"rad"``).
 
     Offsets scale with the angle unit, ``p`` and ``q`` with its inverse square and ``c_product``
-    with its inverse (its term is quadratic in angles); eps, delta, Omega and ``c_velocity`` are
+    and ``c_mixed`` with its inverse (their terms are quadratic in angles); eps, delta, Omega and ``c_velocity`` are
     unit-free. Trajectories of the converted network are those of the original in the new unit.
     """
     if unit not in UNITS:
@@ -229,6 +316,7 @@ def convert_units(network: HybridNetwork | SwitchedNetwork, unit: str) -> Hybrid
             positive=convert_units(network.positive, unit),
             signal_index=network.signal_index,
             signal=network.signal,
+            switch_phase=network.switch_phase,
         )
     if unit == network.unit:
         return network
@@ -242,6 +330,45 @@ def convert_units(network: HybridNetwork | SwitchedNetwork, unit: str) -> Hybrid
         offset=network.offset * s,
         c_velocity=network.c_velocity,
         c_product=network.c_product / s,
+        mixed=network.mixed,
+        c_mixed=network.c_mixed / s,
         names=network.names,
         unit=unit,
+    )
+
+
+def time_scale(network: HybridNetwork | SwitchedNetwork, factor: ArrayLike) -> HybridNetwork | SwitchedNetwork:
+    """The network whose trajectories are ``theta(factor * t)``: the same cycle ``factor`` times
+    faster (a new gait frequency with unchanged waveform).
+
+    Exact for eq. (11): eps, delta, Omega and the couplings are rates and scale with ``factor``;
+    ``q`` multiplies a squared velocity and scales with ``factor ** -2``; p, offsets and the
+    switch phase are unchanged. States scale accordingly: angles stay, velocities scale by
+    ``factor``.
+    """
+    if isinstance(network, SwitchedNetwork):
+        return SwitchedNetwork(
+            negative=time_scale(network.negative, factor),
+            positive=time_scale(network.positive, factor),
+            signal_index=network.signal_index,
+            signal=network.signal,
+            switch_phase=network.switch_phase,
+        )
+    if not isinstance(factor, jax.core.Tracer) and not np.all(np.asarray(factor) > 0):
+        raise ValueError(f"time_scale: factor must be > 0, got {factor}")
+    s = jnp.asarray(factor)
+    v, m = s[..., None], s[..., None, None]  # against (..., n) vectors and (..., n, n) matrices
+    return HybridNetwork(
+        eps=network.eps * v,
+        p=network.p,
+        delta=network.delta * v,
+        q=network.q / v**2,
+        Omega=network.Omega * v,
+        offset=network.offset,
+        c_velocity=network.c_velocity * m,
+        c_product=network.c_product * m,
+        mixed=network.mixed,
+        c_mixed=network.c_mixed * v,
+        names=network.names,
+        unit=network.unit,
     )

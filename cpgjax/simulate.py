@@ -34,7 +34,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, ArrayLike
 
-from .network import HybridNetwork, SwitchedNetwork, accelerations, schedule_signal, vector_field
+from .network import HybridNetwork, SwitchedNetwork, accelerations, schedule_rate, schedule_signal, vector_field
 
 __all__ = [
     "SimulationError",
@@ -174,10 +174,10 @@ def _from_rows(rows: tuple) -> Array:
 def _finish_switch(network: SwitchedNetwork, t, y, dt, k, g0, g1, mode):
     """The end of a step whose signal changed sign: locate the crossing on RK4's dense output and
     take the rest of the step with the other parameter set."""
-    r1, r2, r3, r4 = (schedule_signal(network, ki) for ki in k)
+    r1, r2, r3, r4 = (schedule_rate(network, ki) for ki in k)
 
     def signal_and_slope(s):
-        # the signal is one state component, so on the dense output it is a cubic in s
+        # the signal is affine in the state, so on the dense output it is a cubic in s
         (b1, b23, b4), (d1, d23, d4) = _dense_weights(s)
         value = g0 + dt * (b1 * r1 + b23 * (r2 + r3) + b4 * r4)
         return value, dt * (d1 * r1 + d23 * (r2 + r3) + d4 * r4)
@@ -331,7 +331,7 @@ def _switch_cond(t, y, args: _Args, **kwargs):
     # The signal divided by its rate of change: the same zeros, but in seconds, so that the root
     # finder's tolerances apply to time alike in its argument and its value.
     g = schedule_signal(args.switched, y)
-    rate = schedule_signal(args.switched, vector_field(t, y, args.active))
+    rate = schedule_rate(args.switched, vector_field(t, y, args.active))
     value = args.sign * g / (jnp.abs(rate) + jnp.finfo(y.dtype).tiny)
     # diffrax compares it with a Python 0.0, which is float64 whenever x64 is on
     return value.astype(jnp.result_type(float))
@@ -360,7 +360,7 @@ def _solve_smooth(network: HybridNetwork, y0: Array, ts: Array, cfg: _Config):
 def _initial_mode(network: SwitchedNetwork, y0: Array) -> Array:
     g = schedule_signal(network, y0)
     # exactly on the switching surface: take the half that the flow enters
-    dg = schedule_signal(network, vector_field(0.0, y0, network.negative))
+    dg = schedule_rate(network, vector_field(0.0, y0, network.negative))
     return jnp.where(g == 0, dg >= 0, g >= 0)
 
 

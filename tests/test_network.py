@@ -314,9 +314,9 @@ def test_hybrid_network_constructor_errors(changes, match):
 
 def test_switched_network_constructor_errors():
     a = HybridNetwork(**_kwargs(), names=("a", "b", "c"))
-    with pytest.raises(ValueError, match=r"same names and unit.*\('a', 'b', 'c'\).*\('x', 'b', 'c'\)"):
+    with pytest.raises(ValueError, match=r"same names, unit and mixed edges.*\('a', 'b', 'c'\).*\('x', 'b', 'c'\)"):
         SwitchedNetwork(negative=a, positive=HybridNetwork(**_kwargs(), names=("x", "b", "c")), signal_index=0)
-    with pytest.raises(ValueError, match=r"same names and unit.*deg.*rad"):
+    with pytest.raises(ValueError, match=r"same names, unit and mixed edges.*deg.*rad"):
         SwitchedNetwork(negative=a, positive=HybridNetwork(**_kwargs(), names=a.names, unit="rad"), signal_index=0)
     batched = HybridNetwork(
         **_kwargs(**{k: np.ones((2, 3)) for k in ("eps", "p", "delta", "q", "Omega", "offset")},
@@ -378,7 +378,7 @@ def _fd_check(scalar, net, h=1e-6, rtol=1e-6):
     params, static = eqx.partition(net, eqx.is_inexact_array)
     g_leaves = jax.tree.leaves(eqx.filter(grad, eqx.is_inexact_array))
     leaves, treedef = jax.tree.flatten(params)
-    assert len(g_leaves) == len(leaves) == 8 * (2 if isinstance(net, SwitchedNetwork) else 1)
+    assert len(g_leaves) == len(leaves) == 9 * (2 if isinstance(net, SwitchedNetwork) else 1)  # 9 fields: c_mixed too
     for k, leaf in enumerate(leaves):
         fd = np.zeros(leaf.shape)
         for idx in np.ndindex(leaf.shape):
