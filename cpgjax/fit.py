@@ -404,7 +404,7 @@ def aligned_errors(curves: Array, target: Array, weights: Array | None = None) -
     g = jnp.fft.rfft(target, axis=0) / m
     c = jnp.asarray(_parseval_weights(m))
     k = jnp.arange(f.shape[0])
-    cross = jax.lax.stop_gradient(c * jnp.sum(weights * f * jnp.conj(g), -1))  # (K,)
+    cross = jax.lax.stop_gradient(c * jnp.sum(weights[None, :] * f * jnp.conj(g), -1))  # (K,)
     grid = jnp.arange(m) / m
     corr = jnp.real(jnp.exp(2j * jnp.pi * grid[:, None] * k[None, :]) @ cross)
     s = grid[jnp.argmax(corr)]
