@@ -276,7 +276,7 @@ def accelerations(net: HybridNetwork, theta, dtheta):
 def _accelerations_vector(net: HybridNetwork, theta: Array, dtheta: Array) -> Array:
     n = theta.shape[0]
     x = theta - net.offset
-    off = jnp.reshape(1.0 - jnp.eye(n), (n, n) + (1,) * (theta.ndim - 1))
+    off = jnp.reshape(1.0 - jnp.eye(n, dtype=theta.dtype), (n, n) + (1,) * (theta.ndim - 1))
     cv = net.c_velocity * off
     a = hybrid_acceleration(theta, dtheta, net.eps, net.p, net.delta, net.q, net.Omega, net.offset)
     a = a + jnp.sum(cv, 1) * dtheta - jnp.einsum("ij...,j...->i...", cv, dtheta)

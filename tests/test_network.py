@@ -402,7 +402,7 @@ def test_grad_wrt_network_parameters_matches_finite_differences(x64):
         return jnp.dot(w, vector_field(0.0, y, network)[1]) ** 2
 
     g = _fd_check(scalar, net)
-    assert all(np.abs(np.asarray(x)).max() > 1e-4 for x in g)  # every parameter kind matters
+    assert all(np.abs(np.asarray(x)).max() > 1e-4 for x in g if x.size)  # every parameter kind matters
 
 
 def test_grad_through_switched_network_flows_to_active_half_only(x64):
