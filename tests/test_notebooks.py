@@ -11,6 +11,7 @@ NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 #: a figure that each notebook writes at its end
 LAST_FIGURE = {
     "01_hybrid_oscillator_cpg.ipynb": "fig10_stick_diagram.png",
+    "02_fitting_to_gait_data.ipynb": "gait_modulation.png",
     "03_limit_cycles_and_recovery.ipynb": "isochrons.png",
 }
 
