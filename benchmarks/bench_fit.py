@@ -68,7 +68,15 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_preset import environment, fmt, load_average, time_calls, write_json  # noqa: E402
+from bench_preset import (  # noqa: E402
+    environment,
+    fmt,
+    load_average,
+    numpy_parameters,
+    switched_field,
+    time_calls,
+    write_json,
+)
 from scipy.integrate import solve_ivp  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
@@ -181,38 +189,6 @@ def make_targets(args) -> tuple[list[GaitCycle], list[dict]]:
 
 
 # ---------------------------------------------------------------------------------------------
-# the switched network in numpy (eq. 11), bench_preset.numpy_field with the switch phase
-
-
-def numpy_parameters(hybrid) -> dict:
-    if getattr(hybrid, "mixed", ()):
-        raise ValueError("the baseline implements eq. (11) without mixed-product edges")
-    names = ("eps", "p", "delta", "q", "Omega", "offset", *COUPLINGS)
-    return {k: np.asarray(getattr(hybrid, k), np.float64) for k in names}
-
-
-def switched_field(negative: dict, positive: dict, hip: int, phi: float):
-    """``f(t, y)`` for solve_ivp with the flat state ``(theta_1..n, theta'_1..n)``: ``negative`` while
-    ``cos(phi) theta_hip' + sin(phi) Omega_hip (theta_hip - theta_hip0)`` (``negative``'s Omega
-    and offset) is below zero, ``positive`` otherwise."""
-    n = negative["eps"].size
-    c, s = math.cos(phi), math.sin(phi) * negative["Omega"][hip]
-    centre = negative["offset"][hip]
-
-    def field(t, y):
-        theta, v = y[:n], y[n:]
-        P = negative if c * v[hip] + s * (theta[hip] - centre) < 0 else positive
-        x = theta - P["offset"]
-        acc = (
-            P["eps"] * (1.0 - P["p"] * x**2) * v
-            + P["delta"] * (1.0 - P["q"] * v**2) * v
-            - P["Omega"] ** 2 * x
-            + (P["c_velocity"] * (v[:, None] - v[None, :])).sum(axis=1)
-            + P["c_product"] @ (v * x)
-        )
-        return np.concatenate([v, acc])
-
-    return field
 
 
 def trajectory(negative, positive, hip, phi, y0: np.ndarray, t_eval: np.ndarray):

@@ -168,20 +168,23 @@ def time_fast(net, y0_np: np.ndarray, *, t1: float, dt0: float, repeats: int) ->
 
 
 def numpy_parameters(hybrid) -> dict:
+    if getattr(hybrid, "mixed", ()):
+        raise ValueError("the baseline implements eq. (11) without mixed-product edges")
     names = ("eps", "p", "delta", "q", "Omega", "offset", "c_velocity", "c_product")
     return {k: np.asarray(getattr(hybrid, k), np.float64) for k in names}
 
 
-def numpy_field(net):
-    """``f(t, y)`` for solve_ivp with the flat state ``(theta_1..n, theta'_1..n)``."""
-    if net.signal != "velocity":
-        raise ValueError(f"the baseline implements the velocity-scheduled preset, got signal={net.signal!r}")
-    negative, positive = numpy_parameters(net.negative), numpy_parameters(net.positive)
-    n, hip = net.n, net.signal_index
+def switched_field(negative: dict, positive: dict, hip: int, phi: float):
+    """``f(t, y)`` for solve_ivp with the flat state ``(theta_1..n, theta'_1..n)``: ``negative`` while
+    ``cos(phi) theta_hip' + sin(phi) Omega_hip (theta_hip - theta_hip0)`` (``negative``'s Omega
+    and offset) is below zero, ``positive`` otherwise."""
+    n = negative["eps"].size
+    c, s = math.cos(phi), math.sin(phi) * negative["Omega"][hip]
+    centre = negative["offset"][hip]
 
     def field(t, y):
         theta, v = y[:n], y[n:]
-        P = negative if v[hip] < 0 else positive
+        P = negative if c * v[hip] + s * (theta[hip] - centre) < 0 else positive
         x = theta - P["offset"]
         acc = (
             P["eps"] * (1.0 - P["p"] * x**2) * v
@@ -193,6 +196,14 @@ def numpy_field(net):
         return np.concatenate([v, acc])
 
     return field
+
+
+def numpy_field(net):
+    """``f(t, y)`` for solve_ivp of a switched network (velocity-scheduled, with its switch phase)."""
+    if net.signal != "velocity":
+        raise ValueError(f"the baseline implements the velocity-scheduled preset, got signal={net.signal!r}")
+    phi = 0.0 if net.switch_phase is None else float(net.switch_phase)
+    return switched_field(numpy_parameters(net.negative), numpy_parameters(net.positive), net.signal_index, phi)
 
 
 def time_scipy(net, y0_np: np.ndarray, *, t1: float) -> dict:

@@ -46,10 +46,10 @@ import numpy as np
 import optax
 from jaxtyping import Array, ArrayLike
 
-from .design import DesignSpec, SwitchedSpec, design, paper_couplings
+from .design import DesignSpec, design
 from .limit_cycle import _states, find_limit_cycle
 from .network import HybridNetwork, SwitchedNetwork
-from .presets import PAPER_NAMES, TABLE_1
+from .presets import PAPER_NAMES, TABLE_1, paper_cpg_spec
 from .simulate import network_step
 
 __all__ = [
@@ -257,26 +257,16 @@ def paper_model(target, joints: Sequence[str] | None = None, samples: int = 128)
         phi = fam["phi"]
     else:
         (a1, a2), (o1, o2), phi = (-29.0, -10.0), (32.0, 13.0), 0.0  # Table 2's knee
-    c_velocity, c_product = paper_couplings(**{k: v * omega for k, v in TABLE_1.items() if k.startswith("c")})
     knee_phase = -2 * phi
+    # Table 1's rates hold at 1 rad/s: scaled with omega, the design is the paper's, time-scaled
+    table_1 = {k: tuple(x * omega for x in v) if isinstance(v, tuple) else v * omega for k, v in TABLE_1.items()}
 
-    def half(a3, o3, a12, o12) -> DesignSpec:
-        return DesignSpec(
-            amplitude=(a3, amp_hip, a12),
-            offset=(o3, off_hip, o12),
-            phase=(knee_phase, 0.0, knee_phase),
-            eps=tuple(e * omega for e in TABLE_1["eps"]),
-            delta=tuple(d * omega for d in TABLE_1["delta"]),
-            ratio=(2, 1, 2),
-            omega=omega,
-            c_velocity=c_velocity,
-            c_product=c_product,
-            names=PAPER_NAMES,
-            unit="deg",
-        )
+    def half(a3, o3, a12, o12) -> dict:
+        return {"amplitude": (a3, amp_hip, a12), "offset": (o3, off_hip, o12), "phase": (knee_phase, 0.0, knee_phase)}
 
     # theta12 = -theta3 half a cycle later: in half 1 it takes theta3's half-2 curve, sign-reversed
-    spec = SwitchedSpec(negative=half(a1, o1, -a2, -o2), positive=half(a2, o2, -a1, -o1), signal_index=1)
+    table_2 = {"half_1": half(a1, o1, -a2, -o2), "half_2": half(a2, o2, -a1, -o1)}
+    spec = paper_cpg_spec(omega, table_1=table_1, table_2=table_2)
     net = design(spec)
     net = SwitchedNetwork(negative=net.negative, positive=net.positive, signal_index=1, switch_phase=phi)
     # the designed state at wt = 0 (just inside half 2, the hip at its maximum)

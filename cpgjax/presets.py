@@ -39,13 +39,17 @@ TABLE_2 = {
 
 
 def paper_cpg_spec(omega: float = 1.0, table_1: dict = TABLE_1, table_2: dict = TABLE_2) -> SwitchedSpec:
-    """The design targets of the paper's CPG: eqs. (20)-(22) with Tables 1-2 at ``omega`` rad/s."""
+    """The design targets of the paper's CPG: eqs. (20)-(22) with Tables 1-2 at ``omega`` rad/s.
+
+    Other tables of the same layout give other targets; a half of ``table_2`` may also give
+    ``"phase"`` (radians, per oscillator; default zero)."""
     c_velocity, c_product = paper_couplings(**{k: v for k, v in table_1.items() if k.startswith("c")})
 
     def half(key: str) -> DesignSpec:
         return DesignSpec(
             amplitude=table_2[key]["amplitude"],
             offset=table_2[key]["offset"],
+            phase=table_2[key].get("phase"),
             eps=table_1["eps"],
             delta=table_1["delta"],
             ratio=(2, 1, 2),
