@@ -358,7 +358,8 @@ def find_limit_cycle(
             downwards at phase zero (default: the switching oscillator of a switched network,
             else oscillator 0); away from the switching surface, so that the flow is smooth at
             the section. Fields: the state component crossing zero downwards (default 0).
-        tol: Newton tolerance on the scaled unknowns (default 1e-10 in float64, 1e-5 in float32).
+        tol: Newton tolerance on the scaled unknowns (default 1e-10 in float64, 1e-5 in float32;
+            float32 networks of a dozen oscillators may need 1e-4, as :mod:`cpgjax.fit` uses).
         dtype: ``"float32"`` or ``"float64"`` (needs ``jax_enable_x64``).
         throw: raise :class:`LimitCycleError` if no cycle is found. Default: raise for a single
             system, return per-lane :class:`CycleStatus` for a batch.
