@@ -548,3 +548,34 @@ def test_grad_of_p_wrt_amplitude_matches_finite_differences(x64):
     jac = np.asarray(jax.jacfwd(Omega_of)(A0))
     fd = np.stack([np.asarray(Omega_of(A0.at[j].add(h)) - Omega_of(A0.at[j].add(-h))) / (2 * h) for j in range(4)], -1)
     np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-9)
+
+
+def test_mixed_edges_in_the_balance_match_a_projection_of_the_forcing(x64):
+    """The balance's coupling terms against the first harmonic of the coupling forcing, computed
+    numerically on the target trajectories: an oscillator at 3 omega driven by 1 x 2 omega, and
+    two at omega driven by the difference frequency, one way round and the other."""
+    omega = 1.3
+    amplitude = np.array([20.0, 8.0, 4.0, 6.0, 5.0])
+    phase = np.array([0.0, 0.7, -1.2, 0.4, 2.0])
+    ratio = (1, 2, 3, 1, 1)
+    mixed = ((2, 0, 1), (3, 1, 0), (4, 0, 1))  # frequencies 1 + 2, 2 - 1 and -(1 - 2)
+    c_mixed = np.array([0.05, 0.03, 0.04])
+    eps = delta = np.full(5, 0.3)
+    spec = DesignSpec(
+        amplitude=amplitude, offset=np.zeros(5), phase=phase, eps=eps, delta=delta, ratio=ratio, omega=omega,
+        mixed=mixed, c_mixed=c_mixed,
+    )  # fmt: skip
+    result = balance(spec)
+    t = np.linspace(0, 2 * np.pi / omega, 4096, endpoint=False)
+    psi = np.asarray(ratio)[:, None] * omega * t + phase[:, None]
+    x = amplitude[:, None] * np.cos(psi)
+    v = -amplitude[:, None] * np.asarray(ratio)[:, None] * omega * np.sin(psi)
+    for e, (h, j, k) in enumerate(mixed):
+        force = c_mixed[e] * v[j] * x[k]
+        S = 2 * np.mean(force * np.sin(psi[h]))
+        K = 2 * np.mean(force * np.cos(psi[h]))
+        nu = ratio[h] * omega
+        C = -S / nu
+        p = ((eps[h] + delta[h]) * amplitude[h] + C) / (eps[h] * amplitude[h] ** 3)
+        assert float(result.p[h]) == pytest.approx(p, rel=1e-9)
+        assert float(result.Omega_squared[h]) == pytest.approx(nu**2 + K / amplitude[h], rel=1e-9)

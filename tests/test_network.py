@@ -434,3 +434,76 @@ def test_jacobian_wrt_state_matches_finite_differences(x64):
         e[idx] = h
         fd[(...,) + idx] = (np_network_field(y + e, P) - np_network_field(y - e, P)) / (2 * h)
     np.testing.assert_allclose(jac, fd, rtol=1e-7, atol=1e-8)
+
+
+# --- mixed coupling, the vector layout, time scaling, the switch phase ------------------------
+
+MIXED = ((2, 0, 1), (0, 1, 3))
+
+
+@FAST
+@given(seed=st.integers(0, 2**31 - 1))
+def test_mixed_coupling_and_both_layouts_match_numpy(x64, seed):
+    rng = np.random.default_rng(seed)
+    P = random_params(rng, 4)
+    c_mixed = rng.normal(0.0, 0.5, len(MIXED))
+    net = HybridNetwork(**{k: jnp.asarray(P[k]) for k in KEYS}, mixed=MIXED, c_mixed=jnp.asarray(c_mixed))
+    y = rng.normal(0.0, 1.5, (2, 4))
+    ref = np_network_field(y, P)
+    x = y[0] - P["offset"]
+    for e, (i, j, k) in enumerate(MIXED):
+        ref[1, i] += c_mixed[e] * y[1, j] * x[k]
+    np.testing.assert_allclose(np.asarray(vector_field(0.0, jnp.asarray(y), net)), ref, rtol=1e-12, atol=1e-12)
+    rows = cpgjax.network.accelerations(net, tuple(jnp.asarray(y[0])), tuple(jnp.asarray(y[1])))
+    vector = cpgjax.network.accelerations(net, jnp.asarray(y[0]), jnp.asarray(y[1]))
+    np.testing.assert_allclose(np.stack(rows), ref[1], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(vector, ref[1], rtol=1e-12, atol=1e-12)
+
+
+def test_mixed_edges_are_checked():
+    with pytest.raises(ValueError, match=r"mixed edge \(0, 1, 1\) has j == k"):
+        HybridNetwork(**_kwargs(), mixed=((0, 1, 1),))
+    with pytest.raises(ValueError, match=r"mixed edge \(0, 1, 5\) must be three oscillator indices"):
+        HybridNetwork(**_kwargs(), mixed=((0, 1, 5),))
+    with pytest.raises(ValueError, match=r"c_mixed has shape \(2,\), expected \(1,\)"):
+        HybridNetwork(**_kwargs(), mixed=((0, 1, 2),), c_mixed=jnp.zeros(2))
+
+
+def test_time_scale_runs_the_same_cycle_faster(x64):
+    net = cpgjax.paper_cpg()
+    y0 = np.asarray(cpgjax.paper_initial_state())
+    factor = 2.5
+    ts = np.linspace(0, 4 * np.pi, 9)
+    slow = cpgjax.simulate(net, y0, t1=4 * np.pi, ts=ts, rtol=1e-10, atol=1e-10)
+    fast = cpgjax.simulate(
+        cpgjax.network.time_scale(net, factor), y0 * np.array([[1.0], [factor]]), t1=4 * np.pi / factor,
+        ts=ts / factor, rtol=1e-10, atol=1e-10,
+    )  # fmt: skip
+    np.testing.assert_allclose(fast.theta, slow.theta, atol=1e-6)
+    np.testing.assert_allclose(fast.dtheta, factor * slow.dtheta, atol=1e-5)
+    with pytest.raises(ValueError, match="factor must be > 0, got -1"):
+        cpgjax.network.time_scale(net, -1.0)
+
+
+def test_switch_phase_turns_the_switching_line():
+    net = cpgjax.paper_cpg()
+    phi = 0.7
+    turned = SwitchedNetwork(negative=net.negative, positive=net.positive, signal_index=HIP, switch_phase=phi)
+    # on the hip's cycle theta9 = A cos(wt), w = Omega: the signal is -A w sin(wt - phi)
+    A, w = 50.0, float(net.negative.Omega[HIP])
+    for wt in np.linspace(0, 2 * np.pi, 13):
+        y = jnp.asarray([[0.0, A * np.cos(wt), 0.0], [0.0, -A * w * np.sin(wt), 0.0]])
+        g = float(cpgjax.network.schedule_signal(turned, y))
+        assert g == pytest.approx(-A * w * np.sin(wt - phi), abs=1e-3)
+    # the rate is the signal's time derivative along the field
+    y = jnp.asarray([[5.0, 30.0, -4.0], [1.0, -20.0, 2.0]])
+    dy = vector_field(0.0, y, turned)
+    h = 1e-3
+    fd = (cpgjax.network.schedule_signal(turned, y + h * dy) - cpgjax.network.schedule_signal(turned, y - h * dy)) / (
+        2 * h
+    )
+    assert float(cpgjax.network.schedule_rate(turned, dy)) == pytest.approx(float(fd), rel=1e-4)
+    with pytest.raises(ValueError, match="switch_phase needs signal='velocity'"):
+        SwitchedNetwork(
+            negative=net.negative, positive=net.positive, signal_index=HIP, signal="angle", switch_phase=0.1
+        )
