@@ -649,9 +649,11 @@ def fit(
     bad = jnp.zeros(len(models), bool)
     length = config.steps // config.chunks
     history = [np.asarray(jax.vmap(lambda u, t, p: _loss(u, t, p, config))(u, template, problems))]
+    iterations = np.zeros(len(models), int)  # steps with a finite loss: a failing lane stops early
     for chunk in range(config.chunks):
         u, opt_state, bad, losses = _run_chunk(u, opt_state, bad, template, problems, config, length)
         history.append(np.asarray(losses[:, -1]))
+        iterations += np.sum(np.isfinite(np.asarray(losses)), axis=1)
         if progress is not None:
             progress((chunk + 1) * length, config.steps)
     history = np.stack(history, 1)
@@ -691,7 +693,7 @@ def fit(
         rms_deg=rms,
         fit_rms_deg=np.sqrt(np.asarray(fit_mse)),
         design_rms_deg=design_rms,
-        iterations=np.full(len(models), config.steps),
+        iterations=iterations,
         status=status,
         cycles=cycles,
         design_cycles=design_cycles,

@@ -98,6 +98,9 @@ def test_batch_equals_one_by_one_and_a_failing_lane_is_flagged():
     assert batch.names == ("a", "b", "bad")
     assert batch.status[2] in (F.FitStatus.NON_FINITE, F.FitStatus.NO_STABLE_CYCLE)
     assert np.all(np.isfinite(batch.rms_deg[:2]))
+    assert list(batch.iterations[:2]) == [SMALL.steps] * 2
+    if batch.status[2] == F.FitStatus.NON_FINITE:
+        assert batch.iterations[2] < SMALL.steps
     for i in range(2):
         single = F.fit(models[i], targets[i], config=SMALL)
         np.testing.assert_allclose(batch.rms_deg[i], single.rms_deg[0], rtol=1e-3, atol=1e-4)
