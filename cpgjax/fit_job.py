@@ -25,23 +25,10 @@ import numpy as np
 
 from . import fit as F
 from ._jobs import machine_info
-from .gait import load_csv, load_fukuchi_dir, load_winter, normative_gait, paper_targets
-from .gait.loaders import load_fukuchi
+from .gait import load_csv, load_fukuchi, load_fukuchi_dir, load_winter, normative_gait, paper_targets
 
 FORMATS = ("winter", "fukuchi", "csv")
 RESULTS = "results.csv"
-FIXED_COLUMNS = (
-    "model",
-    "name",
-    "status",
-    "converged",
-    "loss",
-    "iterations",
-    "target_period_s",
-    "period_s",
-    "cycle_period_s",
-    "multiplier",
-)
 
 
 def load_targets(data: str | Path, fmt: str, unit: str = "deg") -> list:
@@ -252,7 +239,7 @@ def _load_fits(out: Path, model: str) -> dict[str, dict]:
     return fits
 
 
-def summarise(out: Path, tasks, config: F.FitConfig, wall_time_s: float) -> dict:
+def summarise(out: Path, tasks, config: F.FitConfig) -> dict:
     """``summary.json``: one entry per target of this job (rows of ``results.csv``), the
     paper-model bounds and the SD of the data, the closed-form check on the paper's targets."""
     rows = _finished(out / RESULTS)
@@ -289,7 +276,6 @@ def summarise(out: Path, tasks, config: F.FitConfig, wall_time_s: float) -> dict
     return {
         "targets": entries,
         "closed_form_check": checks,
-        "wall_time_s": wall_time_s,
         "config": {k: getattr(config, k) for k in ("samples", "steps", "learning_rate", "settle_periods")},
         "machine": machine_info(),
     }
@@ -383,7 +369,7 @@ def run(
     config = F.FitConfig() if steps is None else F.FitConfig(steps=steps, chunks=10 if steps % 10 == 0 else 1)
     for name, targets, task_joints in tasks:
         fit_task(out, name, targets, task_joints, config=config, batch_size=batch_size, progress=progress)
-    summary = summarise(out, tasks, config, 0.0)
+    summary = summarise(out, tasks, config)
     transient = None
     if data is None:
         summary["modulation"] = modulation(out, config)
