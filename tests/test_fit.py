@@ -158,7 +158,8 @@ def _rows(path: Path) -> list[dict]:
 
 @pytest.mark.slow
 def test_fit_job_resumes_after_sigkill(tmp_path):
-    _write_targets(tmp_path / "data", 4)
+    names = [f"t{i}" for i in range(6)]
+    _write_targets(tmp_path / "data", len(names))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "cpgjax.cli", "fit", "--data", str(tmp_path / "data"), "--format", "csv"]
     cmd += ["--joints", "hip", "--batch-size", "1", "--steps", "10", "--out", str(out)]
@@ -166,18 +167,25 @@ def test_fit_job_resumes_after_sigkill(tmp_path):
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     results = out / "results.csv"
     deadline = time.time() + 300
-    while time.time() < deadline and not (results.exists() and len(_rows(results)) >= 1):
+    while not (results.exists() and _rows(results)):
+        if time.time() > deadline or proc.poll() is not None:
+            proc.kill()
+            pytest.fail(f"no finished row within 300 s (exit code {proc.poll()})")
         time.sleep(0.2)
     proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    assert proc.wait() == -signal.SIGKILL  # killed mid-run, not finished
+    assert not (out / "summary.json").exists()
     before = _rows(results)
-    assert 1 <= len(before) < 4
+    # every row on disk at the kill is a whole one, with its batch's .npz beside it
+    for row in before:
+        assert row["name"] in names and np.isfinite(float(row["rms_hip_deg"]))
+        assert (out / "fits" / f"extended_{row['name']}.npz").exists()
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     after = _rows(results)
-    assert sorted(r["name"] for r in after) == ["t0", "t1", "t2", "t3"]
+    assert sorted(r["name"] for r in after) == names
     assert after[: len(before)] == before  # finished targets are neither redone nor lost
-    assert len(list((out / "fits").glob("*.npz"))) == 4
+    assert len(list((out / "fits").glob("*.npz"))) == len(names)
     summary = (out / "summary.json").read_text()
     assert '"rms_deg"' in summary and '"design_rms_deg"' in summary and '"wall_time_s"' in summary
 
