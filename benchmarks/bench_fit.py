@@ -70,6 +70,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 from bench_preset import (  # noqa: E402
     environment,
+    environment_line,
     fmt,
     load_average,
     numpy_parameters,
@@ -416,12 +417,8 @@ def verdict(ok: bool | None) -> str:
 def main(argv=None) -> int:
     args = parse_args(argv)
     config = fit.FitConfig(steps=args.steps, chunks=args.chunks, samples=args.samples)
-    env = environment(argparse.Namespace(steps_per_cycle=config.samples))
-    env["steps_per_period"] = env.pop("steps_per_cycle")
-    print(
-        f"devices: {env['devices']}  platform: {env['platform']}  jax {env['jax_version']}  cpus: {env['cpu_count']}"
-        f"  load average: {env['loadavg_at_start']}"
-    )
+    env = environment(steps_per_period=config.samples)
+    print(environment_line(env))
     print(
         f"fit: paper model, {config.samples} RK4 steps/period, {config.steps} Adam steps in {config.chunks} chunks,"
         f" float32; scipy least_squares (trf, diff_step {args.diff_step:g}, max_nfev {args.scipy_max_nfev})"

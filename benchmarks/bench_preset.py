@@ -250,7 +250,8 @@ def load_average() -> list[float] | None:
         return None
 
 
-def environment(args) -> dict:
+def environment(**settings) -> dict:
+    """Where a benchmark ran (devices, versions, machine, load) and its ``settings``."""
     devices = jax.devices()
     return {
         "devices": str(devices),
@@ -264,23 +265,28 @@ def environment(args) -> dict:
         "machine": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
-        "steps_per_cycle": args.steps_per_cycle,
+        **settings,
         "loadavg_at_start": load_average(),
     }
 
 
+def environment_line(env: dict) -> str:
+    """The one-line summary of :func:`environment` that each benchmark prints first."""
+    return (
+        f"devices: {env['devices']}  platform: {env['platform']}  jax {env['jax_version']}  cpus: {env['cpu_count']}"
+        f"  load average: {env['loadavg_at_start']}"
+    )
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
-    env = environment(args)
+    env = environment(steps_per_cycle=args.steps_per_cycle)
     period = 2 * math.pi / OMEGA
     t1 = args.cycles * period
     dt0 = period / args.steps_per_cycle
     n_steps = args.cycles * args.steps_per_cycle
     n_max = args.n_list[-1]
-    print(
-        f"devices: {env['devices']}  platform: {env['platform']}  jax {env['jax_version']}  cpus: {env['cpu_count']}"
-        f"  load average: {env['loadavg_at_start']}"
-    )
+    print(environment_line(env))
     print(
         f"preset paper_cpg(omega={OMEGA}), {args.cycles} hip cycles = {t1:.6g} s; fast path rk4 float32,"
         f" dt0 = T/{args.steps_per_cycle} = {dt0:.6g} s, {n_steps} steps; scipy RK45 rtol=atol={SCIPY_TOL:g}"

@@ -52,7 +52,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_preset import environment, fmt, load_average, numpy_field, time_calls, write_json  # noqa: E402
+from bench_preset import environment, environment_line, fmt, load_average, numpy_field, time_calls, write_json  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 import cpgjax  # noqa: E402
@@ -547,12 +547,8 @@ def run_floquet(args) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    env = environment(argparse.Namespace(steps_per_cycle=args.steps_per_period))
-    env["steps_per_period"] = env.pop("steps_per_cycle")
-    print(
-        f"devices: {env['devices']}  platform: {env['platform']}  jax {env['jax_version']}  cpus: {env['cpu_count']}"
-        f"  load average: {env['loadavg_at_start']}"
-    )
+    env = environment(steps_per_period=args.steps_per_period)
+    print(environment_line(env))
     print(
         f"cpgjax.limit_cycle {DTYPE}, {args.steps_per_period} RK4 steps/period, best of {args.repeats} warm calls;"
         f" scipy samples {args.scipy_samples}"
