@@ -23,6 +23,7 @@ of Table 2, selected by the sign of the hip velocity.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -301,40 +302,30 @@ def vector_field(t, y: Array, network: HybridNetwork | SwitchedNetwork) -> Array
     return jnp.stack([y[1], jnp.stack(acc)])
 
 
+def _rescale(network, scales: dict, **static):
+    """``network`` with each field of ``scales`` multiplied by its factor (in both parameter sets
+    of a switched network) and the static fields of ``static`` replaced."""
+    if isinstance(network, SwitchedNetwork):
+        halves = {h: _rescale(getattr(network, h), scales, **static) for h in ("negative", "positive")}
+        return dataclasses.replace(network, **halves)
+    return dataclasses.replace(network, **{k: getattr(network, k) * f for k, f in scales.items()}, **static)
+
+
 def convert_units(network: HybridNetwork | SwitchedNetwork, unit: str) -> HybridNetwork | SwitchedNetwork:
     """The same network with angles in ``unit`` (``"deg"`` or ``"rad"``).
 
     Offsets scale with the angle unit, ``p`` and ``q`` with its inverse square and ``c_product``
-    and ``c_mixed`` with its inverse (their terms are quadratic in angles); eps, delta, Omega and ``c_velocity`` are
-    unit-free. Trajectories of the converted network are those of the original in the new unit.
+    and ``c_mixed`` with its inverse (their terms are quadratic in angles); eps, delta, Omega and
+    ``c_velocity`` are unit-free. Trajectories of the converted network are those of the original
+    in the new unit.
     """
     if unit not in UNITS:
         raise ValueError(f"convert_units: unit must be one of {UNITS}, got {unit!r}")
-    if isinstance(network, SwitchedNetwork):
-        return SwitchedNetwork(
-            negative=convert_units(network.negative, unit),
-            positive=convert_units(network.positive, unit),
-            signal_index=network.signal_index,
-            signal=network.signal,
-            switch_phase=network.switch_phase,
-        )
     if unit == network.unit:
         return network
     s = math.pi / 180.0 if unit == "rad" else 180.0 / math.pi  # new units per old unit
-    return HybridNetwork(
-        eps=network.eps,
-        p=network.p / s**2,
-        delta=network.delta,
-        q=network.q / s**2,
-        Omega=network.Omega,
-        offset=network.offset * s,
-        c_velocity=network.c_velocity,
-        c_product=network.c_product / s,
-        mixed=network.mixed,
-        c_mixed=network.c_mixed / s,
-        names=network.names,
-        unit=unit,
-    )
+    scales = {"p": s**-2, "q": s**-2, "offset": s, "c_product": 1 / s, "c_mixed": 1 / s}
+    return _rescale(network, scales, unit=unit)
 
 
 def time_scale(network: HybridNetwork | SwitchedNetwork, factor: ArrayLike) -> HybridNetwork | SwitchedNetwork:
@@ -344,31 +335,11 @@ def time_scale(network: HybridNetwork | SwitchedNetwork, factor: ArrayLike) -> H
     Exact for eq. (11): eps, delta, Omega and the couplings are rates and scale with ``factor``;
     ``q`` multiplies a squared velocity and scales with ``factor ** -2``; p, offsets and the
     switch phase are unchanged. States scale accordingly: angles stay, velocities scale by
-    ``factor``.
+    ``factor``. ``factor`` may carry the network's batch shape (one factor per network).
     """
-    if isinstance(network, SwitchedNetwork):
-        return SwitchedNetwork(
-            negative=time_scale(network.negative, factor),
-            positive=time_scale(network.positive, factor),
-            signal_index=network.signal_index,
-            signal=network.signal,
-            switch_phase=network.switch_phase,
-        )
     if not isinstance(factor, jax.core.Tracer) and not np.all(np.asarray(factor) > 0):
         raise ValueError(f"time_scale: factor must be > 0, got {factor}")
     s = jnp.asarray(factor)
     v, m = s[..., None], s[..., None, None]  # against (..., n) vectors and (..., n, n) matrices
-    return HybridNetwork(
-        eps=network.eps * v,
-        p=network.p,
-        delta=network.delta * v,
-        q=network.q / v**2,
-        Omega=network.Omega * v,
-        offset=network.offset,
-        c_velocity=network.c_velocity * m,
-        c_product=network.c_product * m,
-        mixed=network.mixed,
-        c_mixed=network.c_mixed * v,
-        names=network.names,
-        unit=network.unit,
-    )
+    scales = {"eps": v, "delta": v, "q": v**-2, "Omega": v, "c_velocity": m, "c_product": m, "c_mixed": v}
+    return _rescale(network, scales)
