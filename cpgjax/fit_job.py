@@ -91,8 +91,7 @@ def _parameter_columns(flat: dict[str, np.ndarray], names: Sequence[str], i: int
     return out
 
 
-def _rows(result: F.FitResult, names: Sequence[str]) -> list[dict]:
-    flat = _flat_parameters(result.network)
+def _rows(result: F.FitResult, flat: dict[str, np.ndarray], names: Sequence[str]) -> list[dict]:
     rows = []
     for i, name in enumerate(result.names):
         row = {
@@ -146,8 +145,8 @@ def _append(path: Path, rows: list[dict]) -> None:
         os.replace(tmp, path)
 
 
-def _save_npz(path: Path, result: F.FitResult) -> None:
-    arrays = {f"param.{k}": v for k, v in _flat_parameters(result.network).items()}
+def _save_npz(path: Path, result: F.FitResult, flat: dict[str, np.ndarray]) -> None:
+    arrays = {f"param.{k}": v for k, v in flat.items()}
     for key in ("y0", "period", "target_period", "cycle_period", "multiplier", "loss", "history", "rms_deg"):
         arrays[key] = getattr(result, key)
     arrays.update(
@@ -188,16 +187,15 @@ def fit_task(
     config: F.FitConfig,
     batch_size: int,
     progress: bool = True,
-) -> list[F.FitResult]:
+) -> None:
     """Fit ``targets`` with the model ``model`` in batches of ``batch_size``, skipping targets
-    already in ``out/results.csv``; returns the results of the batches fitted now."""
+    already in ``out/results.csv``."""
     if model not in F.MODELS:
         raise ValueError(f"fit: --model must be one of {tuple(F.MODELS)}, got {model!r}")
     results_path = out / RESULTS
     (out / "fits").mkdir(parents=True, exist_ok=True)
     done = _finished(results_path)
     todo = [t for t in targets if (model, t.name) not in done]
-    fitted = []
     for start in range(0, len(todo), batch_size):
         batch = todo[start : start + batch_size]
         models, kept, failed = [], [], []
@@ -212,12 +210,11 @@ def fit_task(
             update, close = _progress(f"{model} {start + 1}-{start + len(batch)} of {len(todo)}", progress)
             result = F.fit(models, kept, config=config, progress=update)
             close()
-            _save_npz(out / "fits" / f"{model}_{kept[0].name}.npz", result)
-            _append(results_path, _rows(result, models[0].network.names))
-            fitted.append(result)
+            flat = _flat_parameters(result.network)
+            _save_npz(out / "fits" / f"{model}_{kept[0].name}.npz", result, flat)
+            _append(results_path, _rows(result, flat, models[0].network.names))
         if failed:
             _append(results_path, failed)
-    return fitted
 
 
 def _half_rms(cycles: np.ndarray, target: np.ndarray) -> dict[str, list[float]]:
@@ -239,13 +236,13 @@ def _load_fits(out: Path, model: str) -> dict[str, dict]:
     return fits
 
 
-def summarise(out: Path, tasks, config: F.FitConfig) -> dict:
+def summarise(out: Path, tasks, fits: dict[str, dict], config: F.FitConfig) -> dict:
     """``summary.json``: one entry per target of this job (rows of ``results.csv``), the
-    paper-model bounds and the SD of the data, the closed-form check on the paper's targets."""
+    paper-model bounds and the SD of the data, the closed-form check on the paper's targets.
+    ``fits``: :func:`_load_fits` of each model."""
     rows = _finished(out / RESULTS)
     entries, checks = [], {}
     for model, targets, _ in tasks:
-        fits = _load_fits(out, model)
         for t in targets:
             row = rows[(model, t.name)]
             js = [k[4:-4] for k, v in row.items() if k.startswith("rms_") and k.endswith("_deg") and v != ""]
@@ -259,14 +256,14 @@ def summarise(out: Path, tasks, config: F.FitConfig) -> dict:
             }
             if t.sd:
                 entry["sd_deg"] = {j: float(np.mean(t.sd[j])) for j in js if j in t.sd}
-            if model == "paper" and t.name in fits:
+            if model == "paper" and t.name in fits[model]:
                 if "hip" in js:  # gait data; the paper's own targets lie in the family (bound 0)
                     bound = F.model_class_bound(t, js, config.samples)
                     entry["model_class_bound_deg"] = bound
                     entry["ratio_to_bound"] = {j: entry["rms_deg"][j] / bound[j] for j in js}
                 else:
                     target = t.resample(config.samples).array(js)
-                    f = fits[t.name]
+                    f = fits[model][t.name]
                     checks[t.name] = {
                         "joints": js,
                         "design": _half_rms(f["design_cycles"], target),
@@ -281,21 +278,20 @@ def summarise(out: Path, tasks, config: F.FitConfig) -> dict:
     }
 
 
-def modulation(out: Path, config: F.FitConfig) -> dict:
-    """Gait modulation from the extended fits of Winter's cadences: (a) the natural fit
+def modulation(fits: dict[str, dict], config: F.FitConfig) -> dict:
+    """Gait modulation from the extended ``fits`` of Winter's cadences: the natural fit
     time-scaled to the slow and fast cadences (exact, same waveform) against those targets, and
-    (b) a run that changes from the natural to the fast fit over one stride (the transient)."""
-    fits = _load_fits(out, "extended")
+    the fits to them."""
     names = {c: f"normative_{c}" for c in ("slow", "natural", "fast")}
     if not all(n in fits for n in names.values()):
         return {}
     natural = fits[names["natural"]]
     joints = list(natural["joints"])
+    # a time-scaled network runs the natural cycle at the new period: compare the waveforms
+    curves = np.asarray(natural["cycles"])
     summary = {}
     for cadence in ("slow", "fast"):
         target = normative_gait(cadence)
-        # a time-scaled network runs the natural cycle at the new period: compare the waveforms
-        curves = np.asarray(natural["cycles"])
         mse, _ = F.aligned_errors(curves, target.resample(config.samples).array(joints))
         summary[cadence] = {
             "time_scaled_rms_deg": dict(zip(joints, np.sqrt(np.asarray(mse)).tolist(), strict=True)),
@@ -312,10 +308,9 @@ def _network(template, fit: dict):
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
-def transition_run(out: Path, config: F.FitConfig, strides_after: int = 8) -> dict | None:
-    """Natural to fast cadence while the extended CPG runs: parameters blended over one natural
-    stride; per stride after the ramp, the RMS of the read-out against the fast target."""
-    fits = _load_fits(out, "extended")
+def transition_run(fits: dict[str, dict], config: F.FitConfig, strides_after: int = 8) -> dict | None:
+    """Natural to fast cadence while the extended CPG (``fits``) runs: parameters blended over
+    one natural stride; per stride after the ramp, the RMS of the read-out against the fast target."""
     if not {"normative_natural", "normative_fast"} <= set(fits):
         return None
     natural, fast = normative_gait("natural"), normative_gait("fast")
@@ -369,16 +364,17 @@ def run(
     config = F.FitConfig() if steps is None else F.FitConfig(steps=steps, chunks=10 if steps % 10 == 0 else 1)
     for name, targets, task_joints in tasks:
         fit_task(out, name, targets, task_joints, config=config, batch_size=batch_size, progress=progress)
-    summary = summarise(out, tasks, config)
+    fits = {name: _load_fits(out, name) for name in dict.fromkeys(task[0] for task in tasks)}
+    summary = summarise(out, tasks, fits, config)
     transient = None
     if data is None:
-        summary["modulation"] = modulation(out, config)
-        transient = transition_run(out, config)
+        summary["modulation"] = modulation(fits["extended"], config)
+        transient = transition_run(fits["extended"], config)
         if transient:
             summary["transition"] = {k: transient[k] for k in ("t_switch_s", "ramp_s", "per_stride_rms_deg", "joints")}
     from . import plot  # matplotlib only here, never in the numerical core
 
-    figures = plot.fit_figures(out, tasks, _load_fits, transient)
+    figures = plot.fit_figures(out, tasks, fits, transient)
     summary["figures"] = sorted(Path(f).name for f in figures)
     summary["wall_time_s"] = time.perf_counter() - t_start
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

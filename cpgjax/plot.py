@@ -220,13 +220,13 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def fit_figures(out: Path, tasks, load_fits, transient: dict | None) -> list[Path]:
+def fit_figures(out: Path, tasks, fits_by_model: dict[str, dict], transient: dict | None) -> list[Path]:
     """The ``cpgjax fit`` figures: per model, the fitted steady-state cycles (solid) and the
     harmonic-balance starts (dotted) against the data with its SD band (up to six targets), the
     RMS per joint over all targets; and the gait transition of the built-in job."""
     paths = []
     for k, (model, targets, _) in enumerate(tasks):
-        fits = load_fits(out, model)
+        fits = fits_by_model[model]
         shown = [t for t in targets if t.name in fits][:6]
         if not shown:
             continue
