@@ -446,18 +446,10 @@ def _decode(u: dict, template, problem: _Problem):
         for key in _COUPLINGS:
             name = f"{key}{h}"
             values[key] = u[name] * problem.coupling_scale[name] * problem.coupling_mask[name]
-        parts.append(
-            eqx.tree_at(lambda n, keys=tuple(values): [getattr(n, k) for k in keys], part, list(values.values()))
-        )
+        parts.append(dataclasses.replace(part, **values))
     net = parts[0]
     if isinstance(template, SwitchedNetwork):
-        net = SwitchedNetwork(
-            negative=parts[0],
-            positive=parts[1],
-            signal_index=template.signal_index,
-            signal=template.signal,
-            switch_phase=u["switch_phase"],
-        )
+        net = dataclasses.replace(template, negative=parts[0], positive=parts[1], switch_phase=u["switch_phase"])
     return net, u["y0"] * problem.state_scale, jnp.exp(u["log_period"] * _PERIOD_STEP) * problem.period
 
 
