@@ -103,7 +103,7 @@ def _check_system(system, name: str) -> None:
         raise ValueError(f"{name}: system must be a network or a Field, got {type(system).__name__}")
 
 
-def _stepper(system, vector: bool = False) -> tuple[Callable, Callable, Callable]:
+def _stepper(system, vector: bool) -> tuple[Callable, Callable, Callable]:
     """``(to_carry, step, from_carry)``: the RK4 step of a system on a loop carry, and the
     conversions from and to the flat state (``(d,)``, or ``(d, L)`` lanes-last). Networks carry
     their state as rows, one array per component, which XLA fuses into few kernels per step

@@ -172,6 +172,15 @@ def _check_n(n) -> int:
     return int(n)
 
 
+def positive_number(value) -> float | None:
+    """``value`` as a float if it is a finite number > 0, else None."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    return number if math.isfinite(number) and number > 0 else None
+
+
 def is_uniform(percent: np.ndarray) -> bool:
     """Whether ``percent`` is ``percent[0] + 100 * arange(M) / M`` (a uniform grid over one whole cycle)."""
     percent = np.asarray(percent, dtype=float)
@@ -559,13 +568,10 @@ def load_csv(
     if isinstance(joints, str):
         joints = (joints,)
     if period_s is not None:
-        try:
-            ok = math.isfinite(float(period_s)) and float(period_s) > 0
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
+        value = positive_number(period_s)
+        if value is None:
             raise GaitDataError(f"{path}: period_s must be a positive number of seconds, got {period_s!r}")
-        period_s = float(period_s)
+        period_s = value
     table = _Table(path, ",")
 
     lower = {c.lower(): c for c in table.header}

@@ -23,7 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .loaders import JOINTS, WINTER_CADENCE_STEPS_PER_MIN, GaitCycle, GaitDataError, load_winter, uniform_percent
+from .loaders import (
+    JOINTS,
+    WINTER_CADENCE_STEPS_PER_MIN,
+    GaitCycle,
+    GaitDataError,
+    load_winter,
+    positive_number,
+    uniform_percent,
+)
 
 __all__ = [
     "FIT_TOLERANCE_DEG",
@@ -258,11 +266,7 @@ def paper_targets(omega: float = 1.0, n: int = 128) -> GaitCycle:
     from ..design import target_trajectory
     from ..presets import paper_cpg_spec
 
-    try:
-        ok = math.isfinite(float(omega)) and float(omega) > 0
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
+    if positive_number(omega) is None:
         raise ValueError(f"paper_targets: omega must be a positive frequency in rad/s, got {omega!r}")
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
         raise ValueError(f"paper_targets: n must be a positive integer, got {n!r}")
