@@ -8,7 +8,7 @@ trajectories of Pina Filho & Dutra (eqs. 20-22) for a Table 2 whose amplitudes a
 halves and the first half's knee offset are drawn; the second half's knee offset follows from the
 continuity of the knee at the switches (``o_2 = o_1 + a_1 - a_2``, as in Table 2) and the other knee
 is the first one half a cycle later, sign-reversed (as in Table 2). Each target is a
-:class:`cpgjax.gait.GaitCycle` of ``target_trajectory(paper_cpg_spec(1, table_2=...), t)`` on
+:class:`cpgjax.gait.GaitCycle` from ``cpgjax.gait.paper_targets(1, samples, table_2=...)`` on
 ``--samples`` phases (omega = 1 rad/s, T = 2 pi s), joints theta3, theta9, theta12; its model is
 ``fit.paper_model(target)``: the harmonic-balance design of the paper's switched CPG for it. Building
 targets and models is timed apart and not part of either rate.
@@ -85,9 +85,8 @@ from scipy.optimize import least_squares  # noqa: E402
 jax.config.update("jax_enable_x64", False)
 
 from cpgjax import fit  # noqa: E402
-from cpgjax.design import target_trajectory  # noqa: E402
-from cpgjax.gait import GaitCycle  # noqa: E402
-from cpgjax.presets import TABLE_2, paper_cpg_spec  # noqa: E402
+from cpgjax.gait import GaitCycle, paper_targets  # noqa: E402
+from cpgjax.presets import TABLE_2  # noqa: E402
 
 OMEGA = 1.0  # rad/s: the targets' hip frequency
 SCIPY_TOL = 1e-6  # rtol = atol of the baseline's solve_ivp
@@ -166,25 +165,12 @@ def draw_table_2(rng: np.random.Generator, amplitude_spread: float, offset_sprea
 
 def make_targets(args) -> tuple[list[GaitCycle], list[dict]]:
     rng = np.random.default_rng(args.seed)
-    period = 2 * math.pi / OMEGA
-    m = args.samples
-    t = period * np.arange(m) / m
     targets, tables = [], []
     for i in range(args.n):
         table = draw_table_2(rng, args.amplitude_spread, args.offset_spread)
-        spec = paper_cpg_spec(OMEGA, table_2=table)
-        theta = np.asarray(target_trajectory(spec, t), dtype=float)  # (M, 3) degrees
-        targets.append(
-            GaitCycle(
-                name=f"synthetic_{i:05d}",
-                percent=100.0 * np.arange(m) / m,
-                angles={name: theta[:, j] for j, name in enumerate(spec.negative.names)},
-                sd=None,
-                period_s=period,
-                source="synthetic: eqs. 20-22 with a perturbed Table 2",
-                meta={"table_2": table},
-            )
-        )
+        cycle = paper_targets(OMEGA, args.samples, table_2=table)
+        source = "synthetic: eqs. 20-22 with a perturbed Table 2"
+        targets.append(dataclasses.replace(cycle, name=f"synthetic_{i:05d}", source=source))
         tables.append(table)
     return targets, tables
 

@@ -255,22 +255,24 @@ def normative_gait(cadence: str = "natural", n: int = 100) -> GaitCycle:
     )
 
 
-def paper_targets(omega: float = 1.0, n: int = 128) -> GaitCycle:
+def paper_targets(omega: float = 1.0, n: int = 128, table_2: dict | None = None) -> GaitCycle:
     """The target trajectories of Pina Filho & Dutra (eqs. 20-22 with Table 2) over one hip cycle.
 
     ``cpgjax.design.target_trajectory(cpgjax.presets.paper_cpg_spec(omega), t)`` at
     ``t = 2 pi / omega * arange(n) / n`` s, in degrees; joints ``theta3`` (knee), ``theta9`` (hip)
     and ``theta12`` (other knee), ``period_s = 2 pi / omega``. 0 % is ``omega t = 0``, where the
-    hip ``theta9 = 50 cos(omega t)`` is most flexed. Imports JAX (through :mod:`cpgjax.design`).
+    hip ``theta9 = 50 cos(omega t)`` is most flexed. ``table_2``: another table of Table 2's
+    layout (synthetic targets); the default is the paper's. Imports JAX (through
+    :mod:`cpgjax.design`).
     """
     from ..design import target_trajectory
-    from ..presets import paper_cpg_spec
+    from ..presets import TABLE_2, paper_cpg_spec
 
     if positive_number(omega) is None:
         raise ValueError(f"paper_targets: omega must be a positive frequency in rad/s, got {omega!r}")
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
         raise ValueError(f"paper_targets: n must be a positive integer, got {n!r}")
-    spec = paper_cpg_spec(float(omega))
+    spec = paper_cpg_spec(float(omega), table_2=TABLE_2 if table_2 is None else table_2)
     period = 2 * math.pi / float(omega)
     t = period * np.arange(int(n)) / int(n)
     theta = np.asarray(target_trajectory(spec, t), dtype=float)  # (n, 3) degrees
@@ -281,7 +283,8 @@ def paper_targets(omega: float = 1.0, n: int = 128) -> GaitCycle:
         sd=None,
         period_s=period,
         source="built-in: Pina Filho & Dutra, eqs. 20-22 with Table 2",
-        meta={"omega_rad_s": float(omega), "unit_in_source": spec.negative.unit},
+        meta={"omega_rad_s": float(omega), "unit_in_source": spec.negative.unit}
+        | ({} if table_2 is None else {"table_2": table_2}),
     )
 
 
