@@ -4,13 +4,14 @@ The data-dependent tests read ../shared/data (relative to the repository root). 
 is absent, and fail instead when CPGJAX_REQUIRE_DATA=1 (as in CI).
 """
 
-import os
 import subprocess
 import sys
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
+from helpers import REPO, data_dir
 
 import cpgjax.gait as gait
 from cpgjax.gait import (
@@ -27,21 +28,8 @@ from cpgjax.gait import (
 )
 from cpgjax.gait.normative import fourier_coefficients, fourier_series, main
 
-REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data"
 CADENCES = ("slow", "natural", "fast")
 JOINTS = ("hip", "knee", "ankle")
-
-
-def data_dir(sub: str) -> Path:
-    """``../shared/data/<sub>``; skip where it is absent, or fail with CPGJAX_REQUIRE_DATA=1."""
-    path = DATA / sub
-    if not path.is_dir():
-        reason = f"gait data folder {path} not found (the shared data sit beside the repository)"
-        if os.environ.get("CPGJAX_REQUIRE_DATA") == "1":
-            pytest.fail(reason + "; CPGJAX_REQUIRE_DATA=1 requires it")
-        pytest.skip(reason)
-    return path
 
 
 def write(path: Path, text: str) -> Path:
@@ -536,7 +524,7 @@ def test_package_exports():
 
 
 def test_data_dir_skips_or_fails(monkeypatch, tmp_path):
-    monkeypatch.setattr(sys.modules[__name__], "DATA", tmp_path)
+    monkeypatch.setattr(helpers, "DATA", tmp_path)
     monkeypatch.delenv("CPGJAX_REQUIRE_DATA", raising=False)
     with pytest.raises(pytest.skip.Exception, match="not found"):
         data_dir("winter1991")
