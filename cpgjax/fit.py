@@ -63,6 +63,7 @@ __all__ = [
     "extended_model",
     "fit",
     "knee_family",
+    "minimise",
     "model_class_bound",
     "paper_model",
     "transition",
@@ -498,26 +499,63 @@ def _optimizer(config: FitConfig) -> optax.GradientTransformation:
 
 
 @eqx.filter_jit
-def _run_chunk(u, opt_state, bad, template, problem, config: FitConfig, length: int):
+def _run_chunk(loss: Callable, u, opt_state, bad, template, problem, config: FitConfig, length: int):
     optimizer = _optimizer(config)
 
     def one(u, opt_state, bad, template, problem):
         def step(carry, _):
             u, opt_state, bad = carry
-            loss, grads = jax.value_and_grad(_loss)(u, template, problem, config)
-            finite = jnp.isfinite(loss) & jnp.all(
+            value, grads = jax.value_and_grad(loss)(u, template, problem, config)
+            finite = jnp.isfinite(value) & jnp.all(
                 jnp.asarray([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)])
             )
             updates, new_state = optimizer.update(grads, opt_state, u)
             new_u = optax.apply_updates(u, updates)
             keep = lambda a, b: jax.tree.map(lambda x, y: jnp.where(finite & ~bad, x, y), a, b)  # noqa: E731
             bad = bad | ~finite
-            return (keep(new_u, u), keep(new_state, opt_state), bad), jnp.where(bad, jnp.nan, loss)
+            return (keep(new_u, u), keep(new_state, opt_state), bad), jnp.where(bad, jnp.nan, value)
 
         (u, opt_state, bad), losses = jax.lax.scan(step, (u, opt_state, bad), None, length=length)
         return u, opt_state, bad, losses
 
     return jax.vmap(one)(u, opt_state, bad, template, problem)
+
+
+def minimise(
+    loss: Callable,
+    u,
+    template,
+    problems,
+    config: FitConfig,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
+    """The fitting engine's optimiser: Adam (:class:`FitConfig`'s schedule) on every lane of a
+    batch at once. ``loss(u, template, problem, config)`` is one lane's scalar loss of the
+    variables ``u`` (a pytree of order-one arrays), the lane's ``template`` and constants
+    ``problem``; ``u``, ``template`` and ``problems`` carry a leading batch axis. Runs
+    ``config.steps`` iterations in ``config.chunks`` jitted pieces (``progress(done, total)``
+    after each). A lane whose loss or gradient turns non-finite stops there, the others go on.
+
+    Returns the final ``u``, the loss history ``(B, chunks + 1)`` (start, then the end of each
+    chunk), the iterations with a finite loss per lane, and the plateau flag of
+    :class:`FitConfig` (the loss fell by less than ``tol`` times itself plus ``abs_tol`` over the
+    last fifth of the chunks).
+    """
+    opt_state = jax.vmap(_optimizer(config).init)(u)
+    bad = jnp.zeros(jax.tree.leaves(u)[0].shape[0], bool)
+    length = config.steps // config.chunks
+    history = [np.asarray(jax.vmap(lambda u, t, p: loss(u, t, p, config))(u, template, problems))]
+    iterations = np.zeros(bad.shape[0], int)  # steps with a finite loss: a failing lane stops early
+    for chunk in range(config.chunks):
+        u, opt_state, bad, losses = _run_chunk(loss, u, opt_state, bad, template, problems, config, length)
+        history.append(np.asarray(losses[:, -1]))
+        iterations += np.sum(np.isfinite(np.asarray(losses)), axis=1)
+        if progress is not None:
+            progress((chunk + 1) * length, config.steps)
+    history = np.stack(history, 1)
+    tail = max(1, config.chunks // 5)
+    plateau = (history[:, -tail - 1] - history[:, -1]) <= config.tol * np.abs(history[:, -1]) + config.abs_tol
+    return u, history, iterations, plateau
 
 
 # --- results -----------------------------------------------------------------------------------
@@ -637,27 +675,13 @@ def fit(
     design_rms, design_cycles = _cycle_errors(start, problems, config.samples)
     y_start = jnp.where(found[:, None, None], start.state, y0)
     u = jax.vmap(_encode)(template, y_start, jnp.where(found, start.period, periods), problems)
-    opt_state = jax.vmap(_optimizer(config).init)(u)
-    bad = jnp.zeros(len(models), bool)
-    length = config.steps // config.chunks
-    history = [np.asarray(jax.vmap(lambda u, t, p: _loss(u, t, p, config))(u, template, problems))]
-    iterations = np.zeros(len(models), int)  # steps with a finite loss: a failing lane stops early
-    for chunk in range(config.chunks):
-        u, opt_state, bad, losses = _run_chunk(u, opt_state, bad, template, problems, config, length)
-        history.append(np.asarray(losses[:, -1]))
-        iterations += np.sum(np.isfinite(np.asarray(losses)), axis=1)
-        if progress is not None:
-            progress((chunk + 1) * length, config.steps)
-    history = np.stack(history, 1)
+    u, history, iterations, plateau = minimise(_loss, u, template, problems, config, progress)
     net, y_fit, period = jax.vmap(_decode)(u, template, problems)
     cycle = _cycles(net, y_fit, period, config)
     rms, cycles = _cycle_errors(cycle, problems, config.samples)
     cycle_period = np.asarray(cycle.period)
     multiplier = np.abs(np.asarray(cycle.leading_multiplier))
     fit_mse, _ = jax.vmap(lambda n, y, T, p: _orbit_errors(n, y, T, p, config.samples))(net, y_fit, period, problems)
-    tail = max(1, config.chunks // 5)
-    before = history[:, -tail - 1]
-    plateau = (before - history[:, -1]) <= config.tol * np.abs(history[:, -1]) + config.abs_tol
     target_period = np.asarray(periods)
     stable = (
         np.isfinite(cycle_period)
@@ -666,7 +690,7 @@ def fit(
         & np.all(np.isfinite(rms), -1)
     )
     status = np.where(
-        np.asarray(bad) | ~np.isfinite(history[:, -1]),
+        ~np.isfinite(history[:, -1]),
         FitStatus.NON_FINITE,
         np.where(~stable, FitStatus.NO_STABLE_CYCLE, np.where(plateau, FitStatus.CONVERGED, FitStatus.NOT_CONVERGED)),
     ).astype(np.int32)
