@@ -518,6 +518,20 @@ def test_package_exports():
         "paper_targets",
         "resample_periodic",
         "WINTER_CADENCE_STEPS_PER_MIN",
+        # multi-sensor streams (tests/test_streams.py) and time-scaling (tests/test_reference.py)
+        "SYNTHETIC_SENSORS",
+        "SensorStream",
+        "PhaseTrajectory",
+        "detect_heel_strikes",
+        "load_events_csv",
+        "load_fukuchi_grf",
+        "load_gaitmap",
+        "load_stream_csv",
+        "load_winter_markers",
+        "reference_phase",
+        "synthetic_walk",
+        "write_events_csv",
+        "write_stream_csv",
     }
     assert all(hasattr(gait, name) for name in gait.__all__)
     assert issubclass(GaitDataError, ValueError)

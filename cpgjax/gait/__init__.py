@@ -12,6 +12,11 @@ Every loader returns a :class:`GaitCycle`: one stride from heel strike of the re
 - :func:`normative_gait`: Winter's curves from embedded Fourier coefficients (no data files needed).
 - :func:`paper_targets`: the target trajectories of Pina Filho & Dutra (eqs. 20-22, Table 2).
 - :func:`resample_periodic`, :meth:`GaitCycle.resample`: onto the uniform grid ``100 * arange(n) / n``.
+- :mod:`~cpgjax.gait.streams`: multi-sensor recordings (:class:`SensorStream`) for phase
+  estimation: Fukuchi's treadmill forces (the composite pressure of Heliot & Espiau's eq. 12),
+  the gaitmap foot IMUs, Winter's markers (thigh and shank inclination), a synthetic walk, and
+  the stream CSV format of ``cpgjax phase``.
+- :class:`PhaseTrajectory`: reference joint trajectories indexed by the gait phase (time-scaling).
 
 The generic CSV format (:func:`load_csv`)
 -----------------------------------------
@@ -61,6 +66,21 @@ from .loaders import (
     load_winter,
     resample_periodic,
 )
+from .reference import PhaseTrajectory
+from .streams import (
+    SYNTHETIC_SENSORS,
+    SensorStream,
+    detect_heel_strikes,
+    load_events_csv,
+    load_fukuchi_grf,
+    load_gaitmap,
+    load_stream_csv,
+    load_winter_markers,
+    reference_phase,
+    synthetic_walk,
+    write_events_csv,
+    write_stream_csv,
+)
 
 # normative_gait and paper_targets load lazily, so that `python -m cpgjax.gait.normative` (which
 # regenerates the coefficients) does not find its own module already imported by this package.
@@ -80,14 +100,27 @@ def __dir__():
 
 
 __all__ = [
+    "SYNTHETIC_SENSORS",
     "WINTER_CADENCE_STEPS_PER_MIN",
     "GaitCycle",
     "GaitDataError",
+    "PhaseTrajectory",
+    "SensorStream",
+    "detect_heel_strikes",
     "load_csv",
+    "load_events_csv",
     "load_fukuchi",
     "load_fukuchi_dir",
+    "load_fukuchi_grf",
+    "load_gaitmap",
+    "load_stream_csv",
     "load_winter",
+    "load_winter_markers",
     "normative_gait",
     "paper_targets",
+    "reference_phase",
     "resample_periodic",
+    "synthetic_walk",
+    "write_events_csv",
+    "write_stream_csv",
 ]
