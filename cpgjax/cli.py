@@ -31,8 +31,36 @@ def main(argv: list[str] | None = None) -> int:
     fit.add_argument("--batch-size", type=int, default=256, help="targets per batch (default: %(default)s)")
     fit.add_argument("--steps", type=int, help="optimiser iterations (default: FitConfig's)")
     fit.add_argument("--out", default="cpgjax-fit", help="output folder (default: %(default)s)")
+    ph = sub.add_parser(
+        "phase", help="online gait-phase estimation from cyclic sensors (without --data: a built-in synthetic walk)"
+    )
+    ph.add_argument("--data", help="a stream CSV: a time column and sensor columns (format: README)")
+    ph.add_argument("--time-col", default="time", help="the time column, seconds (default: %(default)s)")
+    ph.add_argument("--sensors", help="comma-separated sensor columns (default: every other column)")
+    ph.add_argument("--events", help="a CSV with a 'time' column of heel strikes (phase 0) of the reference leg")
+    ph.add_argument(
+        "--train-fraction", type=float, default=0.4, help="share of the stream to train on (default: %(default)s)"
+    )
+    ph.add_argument("--fusion", default="kalman", choices=("kalman", "hopf"), help="fusion (default: %(default)s)")
+    ph.add_argument("--out", default="cpgjax-phase", help="output folder (default: %(default)s)")
     args = parser.parse_args(argv)
-    if args.command == "fit":
+    if args.command == "phase":
+        from .phase_job import run
+
+        try:
+            summary = run(
+                args.out,
+                data=args.data,
+                time_col=args.time_col,
+                sensors=args.sensors.split(",") if args.sensors else None,
+                events=args.events,
+                train_fraction=args.train_fraction,
+                fusion=args.fusion,
+            )
+        except ValueError as err:
+            parser.error(str(err))
+        brief = {k: summary[k] for k in ("phase_error", "latency_us_per_sample", "runtime_s") if k in summary}
+    elif args.command == "fit":
         from .fit_job import run
 
         if args.batch_size < 1 or (args.steps is not None and args.steps < 1):

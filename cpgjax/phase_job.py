@@ -1,0 +1,280 @@
+"""The ``cpgjax phase`` job: train the phase estimator on the first part of a stream, estimate online over the rest.
+
+Writes ``DIR/phase.csv`` (time, the reference phase where events are given, the fused phase of
+both fusions, each sensor's phase, the Kalman cadence), figures like Heliot & Espiau's Figs. 5-7,
+and ``DIR/summary.json``: ``phase_error.fused`` and ``phase_error.<sensor>`` (``rms_pct``,
+``median_abs_pct``, counted from ``SETTLE_STRIDES`` strides after the start of the test part,
+when events are given), the same with convergence times and smoothness for the other fusion and
+the baselines (an adaptive-frequency Hopf oscillator per sensor, an offline Hilbert phase per
+sensor), the fitted sensor models, and ``latency_us_per_sample``: the median call of the
+compiled online update (:func:`cpgjax.phase.realtime`, one sample per call from Python and the
+phase read back, as a controller would).
+
+Without ``--data`` it runs on the built-in synthetic walk (:func:`builtin_stream`): thigh and
+shank inclination and the composite pressure from Winter's normative curves, a change from
+natural to fast cadence, noise, drift and a dropout of the pressure signal.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._jobs import machine_info, run_job
+from .gait.reference import PhaseTrajectory
+from .gait.streams import SensorStream, load_stream_csv, synthetic_walk
+from .phase import metrics as M
+from .phase.baselines import AdaptiveHopf, adaptive_hopf_init, adaptive_hopf_update, hilbert_phase
+from .phase.estimator import FUSIONS, estimate, realtime, train_estimator
+from .phase.fusion import confidence_weights, hopf_from_statistics, kalman_from_statistics
+
+SETTLE_STRIDES = 2  # errors are counted from this many (median training) strides after the test part starts
+BUILTIN_DURATION_S = 90.0
+LATENCY_SAMPLES = 2000
+
+
+@dataclasses.dataclass(frozen=True)
+class PhaseRun:
+    """What the job computed (for the figures and the summary)."""
+
+    stream: SensorStream
+    train: SensorStream
+    test: SensorStream
+    sensors: tuple[str, ...]
+    training: object
+    estimates: dict  # fusion name -> Estimate over the test part
+    fusion: str
+    baselines: dict  # "adaptive_hopf" / "hilbert" -> (T_test, S) phases
+    reference: np.ndarray | None  # (T_test,) or None
+    speed_change_s: float | None
+    summary: dict
+
+
+def builtin_stream() -> tuple[SensorStream, float]:
+    """The built-in walk and the time (s) of its speed change: 90 s at 100 Hz, natural cadence
+    then fast from 54 s (4 s ramp), 2 % noise, 1 deg drift, pressure missing over 70-73 s."""
+    stream = synthetic_walk(BUILTIN_DURATION_S, dropout={"pressure": [(70.0, 73.0)]}, seed=0)
+    return stream, 0.6 * BUILTIN_DURATION_S
+
+
+def _adaptive_hopf(train: SensorStream, test: SensorStream, sensors, omega: float) -> np.ndarray:
+    """The adaptive-frequency Hopf baseline per sensor: driven by the sensor's signal normalised
+    on the training part, run over the training part (its phase offset aligned there to the
+    reference) and on over the test part; ``(T_test, S)`` gait phases."""
+    params = AdaptiveHopf(omega0=omega)
+    x = np.concatenate([train.array(sensors), test.array(sensors)])
+    mean, sd = np.nanmean(train.array(sensors), 0), np.nanstd(train.array(sensors), 0)
+    t = np.concatenate([train.t, test.t])
+    dt = np.diff(t, prepend=t[0])
+    drive = jnp.asarray((x - mean) / sd)
+
+    def lane(signal):
+        def step(state, inputs):
+            return adaptive_hopf_update(params, state, *inputs)
+
+        _, phase = jax.lax.scan(step, adaptive_hopf_init(params), (jnp.asarray(dt), signal))
+        return phase
+
+    phases = np.asarray(jax.jit(jax.vmap(lane, in_axes=1, out_axes=1))(drive), float)
+    return _aligned_test(phases, train)
+
+
+def _aligned_test(phases: np.ndarray, train: SensorStream) -> np.ndarray:
+    """Phases over train + test ``(T, S)``, shifted by their circular mean offset to the
+    training reference over its second half (if events exist), test rows returned."""
+    n = train.t.size
+    if train.events is not None and train.events.size >= 2:
+        ref = train.reference_phase()
+        half = slice(n // 2, n)
+        phases = phases - np.array([M.align_offset(phases[half, k], ref[half]) for k in range(phases.shape[1])])
+    return np.mod(phases[n:], 2 * np.pi)
+
+
+def _latency_us(est, test: SensorStream, sensors) -> float:
+    """The median time per call of the compiled online update, a numpy row in and the phase read
+    back, over up to ``LATENCY_SAMPLES`` rows, best of three passes, in microseconds."""
+    rt = realtime(est)
+    rows = np.column_stack([test.t, test.array(sensors)])[:LATENCY_SAMPLES].astype(np.float32)
+    best = math.inf
+    for _ in range(3):
+        state = rt.init(rows[0, 0], rows[0, 1:])
+        times = np.empty(rows.shape[0])
+        for i, row in enumerate(rows):
+            start = time.perf_counter()
+            state, out = rt.step(state, row)
+            np.asarray(out)[0]  # the phase back on the host, as a controller reads it
+            times[i] = time.perf_counter() - start
+        best = min(best, float(np.median(times)))
+    return best * 1e6
+
+
+def _report(t, phase, reference, *, after: float, change: float | None) -> dict:
+    """:func:`cpgjax.phase.metrics.evaluate` from ``after`` on, convergence timed from the test
+    part's start (NaN as None, for JSON)."""
+    out = M.evaluate(t, phase, reference, after=after, start=float(t[0]), speed_change=change)
+    return {k: None if math.isnan(v) else v for k, v in out.items()}
+
+
+def compute(
+    *,
+    data: str | Path | None = None,
+    time_col: str = "time",
+    sensors: Sequence[str] | None = None,
+    events: str | Path | None = None,
+    train_fraction: float = 0.4,
+    fusion: str = "kalman",
+) -> PhaseRun:
+    """Load (or build) the stream, train, estimate online over the test part, evaluate."""
+    t_start = time.perf_counter()
+    if fusion not in FUSIONS:
+        raise ValueError(f"phase: --fusion must be one of {FUSIONS}, got {fusion!r}")
+    if not 0 < train_fraction < 1:
+        raise ValueError(f"phase: --train-fraction must lie in (0, 1), got {train_fraction}")
+    if data is None:
+        if events is not None:
+            raise ValueError("phase: --events needs --data (the built-in walk has its own)")
+        stream, change = builtin_stream()
+        if sensors is not None:
+            stream = dataclasses.replace(
+                stream, signals={s: stream.signals[s] for s in sensors}, units={s: stream.units[s] for s in sensors}
+            )
+    else:
+        stream, change = load_stream_csv(data, time_col=time_col, sensors=sensors, events=events), None
+    sensors = stream.sensors
+    train, test = stream.split(train_fraction)
+    est, training = train_estimator(
+        train.t,
+        train.array(sensors),
+        sensors,
+        events=None if train.events is None or train.events.size < 3 else train.events,
+    )
+    other = (
+        hopf_from_statistics(training.statistics) if fusion == "kalman" else kalman_from_statistics(training.statistics)
+    )
+    estimators = {fusion: est, FUSIONS[1 - FUSIONS.index(fusion)]: dataclasses.replace(est, fusion=other)}
+    samples = test.array(sensors)
+    estimates = {name: estimate(e, test.t, samples) for name, e in estimators.items()}
+    omega = float(np.median(training.statistics.omega))
+    baselines = {"adaptive_hopf": _adaptive_hopf(train, test, sensors, omega)}
+    hilbert = np.stack([hilbert_phase(np.concatenate([train.signals[s], test.signals[s]])) for s in sensors], -1)
+    baselines["hilbert"] = _aligned_test(hilbert, train)
+    latency = _latency_us(est, test, sensors)
+    has_events = test.events is not None and test.events.size >= 2
+    reference = test.reference_phase() if has_events else None
+    after = float(test.t[0] + SETTLE_STRIDES * training.period_s)
+    model = training.fit.model
+    weights = confidence_weights(training.statistics.sigma)
+    summary = {
+        "data": "built-in synthetic walk" if data is None else str(data),
+        "sensors": {
+            s: {
+                "mu": float(model.oscillator.mu[k]),
+                "b": float(model.oscillator.b[k]),
+                "omega0_rad_s": float(model.oscillator.omega0[k]),
+                "offset": float(model.offset[k]),
+                "scale": float(model.scale[k]),
+                "unit": stream.units.get(s, ""),
+                "fit_rms": float(model.rms[k]),
+                "start_rms": float(training.fit.start_rms[k]),
+                "floquet_multiplier": float(training.fit.multiplier[k]),
+                "converged": bool(training.fit.converged[k]),
+                "isochron_error": float(model.isochron.error[k]),
+                "phase_offset_rad": float(model.phase_offset[k]),
+                "observer_gain_rad_s": float(est.gain[k]),
+                "sigma_rad": float(training.statistics.sigma[k]),
+                "hopf_weight": float(weights[k]),
+            }
+            for k, s in enumerate(sensors)
+        },
+        "training": {
+            "t0_s": float(train.t[0]),
+            "t1_s": float(train.t[-1]),
+            "strides": training.strides,
+            "period_s": training.period_s,
+            "phase_zero": "events"
+            if train.events is not None and train.events.size >= 3
+            else f"{sensors[0]} crossings",
+        },
+        "test": {"t0_s": float(test.t[0]), "t1_s": float(test.t[-1]), "samples": int(test.t.size)},
+        "fusion": fusion,
+        "latency_us_per_sample": latency,
+    }
+    if reference is not None:
+        fused = estimates[fusion]
+        single = np.where(np.asarray(fused.ready), np.asarray(fused.phases), np.nan)  # a sensor counts while ready
+        summary["phase_error"] = {
+            "fused": _report(test.t, np.asarray(fused.phase), reference, after=after, change=change),
+            **{s: _report(test.t, single[:, k], reference, after=after, change=change) for k, s in enumerate(sensors)},
+        }
+        summary["comparison"] = {
+            **{
+                f"fused_{name}": _report(test.t, np.asarray(e.phase), reference, after=after, change=change)
+                for name, e in estimates.items()
+            },
+            **{
+                f"{kind}.{s}": _report(test.t, phases[:, k], reference, after=after, change=change)
+                for kind, phases in baselines.items()
+                for k, s in enumerate(sensors)
+            },
+        }
+        summary["counted_from_s"] = after
+        summary["speed_change_s"] = change
+        trajectory = PhaseTrajectory.from_normative("natural", joints=("knee",))
+        driven = np.asarray(trajectory.angles(jnp.asarray(fused.phase)))[:, 0]
+        wanted = np.asarray(trajectory.angles(jnp.asarray(np.nan_to_num(reference))))[:, 0]
+        used = (test.t >= after) & np.isfinite(reference)
+        summary["time_scaling"] = {"knee_reference_rms_deg": float(np.sqrt(np.mean((driven - wanted)[used] ** 2)))}
+    summary["machine"] = machine_info()
+    summary["compute_s"] = time.perf_counter() - t_start
+    return PhaseRun(
+        stream=stream,
+        train=train,
+        test=test,
+        sensors=sensors,
+        training=training,
+        estimates=estimates,
+        fusion=fusion,
+        baselines=baselines,
+        reference=reference,
+        speed_change_s=change,
+        summary=summary,
+    )
+
+
+def write_phase_csv(run: PhaseRun, path: Path) -> Path:
+    """``phase.csv``: per test sample the time (s), the reference phase (if any), both fused phases,
+    the Kalman cadence (rad/s) and each sensor's phase, all in rad."""
+    columns = {"time_s": run.test.t}
+    if run.reference is not None:
+        columns["reference"] = run.reference
+    for name, e in run.estimates.items():
+        columns[f"fused_{name}"] = np.asarray(e.phase)
+    columns["omega_kalman_rad_s"] = np.asarray(run.estimates["kalman"].omega)
+    main = run.estimates[run.fusion]
+    for k, s in enumerate(run.sensors):
+        columns[f"phase_{s}"] = np.where(np.asarray(main.ready[:, k]), np.asarray(main.phases[:, k]), np.nan)
+    with path.open("w", newline="", encoding="utf-8") as file:
+        writer = csv.writer(file, lineterminator="\n")
+        writer.writerow(columns)
+        for row in zip(*columns.values(), strict=True):
+            writer.writerow(["" if not math.isfinite(x) else f"{x:.6g}" for x in row])
+    return path
+
+
+def run(out: str | Path, **kwargs) -> dict:
+    """Run the job (:func:`compute`'s keywords), write ``phase.csv``, the figures and ``summary.json``."""
+
+    def compute_and_write(**kw):
+        result = compute(**kw)
+        write_phase_csv(result, Path(out) / "phase.csv")
+        return result
+
+    return run_job(compute_and_write, "phase_figures", out, **kwargs)
