@@ -13,6 +13,7 @@ LAST_FIGURE = {
     "01_hybrid_oscillator_cpg.ipynb": "fig10_stick_diagram.png",
     "02_fitting_to_gait_data.ipynb": "gait_modulation.png",
     "03_limit_cycles_and_recovery.ipynb": "isochrons.png",
+    "04_phase_estimation.ipynb": "time_scaling.png",
 }
 
 
