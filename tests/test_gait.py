@@ -304,11 +304,13 @@ def test_csv_errors_cells(tmp_path):
         load_csv(bad_file(tmp_path, rows_text(rows), "text.csv"), unit="deg")
     rows = good_rows()
     rows[2][1], rows[6][1] = "", "NaN"
-    with pytest.raises(GaitDataError, match=r"holes\.csv: column 'hip': empty or NaN/infinite cells at line\(s\) 4, 8"):
+    with pytest.raises(
+        GaitDataError, match=r"holes\.csv: column 'hip': empty, NaN or infinite cell\(s\) at line\(s\) 4, 8"
+    ):
         load_csv(bad_file(tmp_path, rows_text(rows), "holes.csv"), unit="deg")
     rows = good_rows()
     rows[4][1] = "inf"
-    with pytest.raises(GaitDataError, match=r"inf\.csv: column 'hip': empty or NaN/infinite cells at line\(s\) 6"):
+    with pytest.raises(GaitDataError, match=r"inf\.csv: column 'hip': empty, NaN or infinite cell\(s\) at line\(s\) 6"):
         load_csv(bad_file(tmp_path, rows_text(rows), "inf.csv"), unit="deg")
 
 

@@ -160,7 +160,7 @@ def test_fukuchi_grf_events_faster_is_shorter():
 def test_fukuchi_grf_errors(tmp_path):
     header = "Time\tFx1\tFy1\tFx2\tFy2\n"
     rows = "".join(f"{i}\t0\t{100 * i}\t0\t{50 * i}\n" for i in range(1, 6))
-    with pytest.raises(GaitDataError, match=r"missing column\(s\) 'Fy2'; available: 'Time', 'Fx1', 'Fy1'"):
+    with pytest.raises(GaitDataError, match=r"missing column\(s\) 'Fy2'; expected .*; found 'Time', 'Fx1', 'Fy1'"):
         load_fukuchi_grf(write(tmp_path / "a.txt", "Time\tFx1\tFy1\n1\t0\t0\n"))
     bad = rows.replace("\t150\n", "\tx\n")
     with pytest.raises(GaitDataError, match=r"b.txt: column 'Fy2': non-numeric value 'x' at line 4"):
@@ -227,7 +227,7 @@ def test_gaitmap_errors(tmp_path):
     with pytest.raises(GaitDataError, match=r"imu_sample.csv: file not found"):
         load_gaitmap(folder)
     write(folder / "imu_sample.csv", imu)
-    with pytest.raises(GaitDataError, match=r"missing column\(s\) 'left_acc_y'.*available: 'sample', 'left_acc_x'"):
+    with pytest.raises(GaitDataError, match=r"missing column\(s\) 'left_acc_y'.*found 'sample', 'left_acc_x'"):
         load_gaitmap(folder)
     write(folder / "imu_sample.csv", "sensor,left_sensor\naxis,acc_x,acc_y\n0,0\n")
     with pytest.raises(GaitDataError, match="the sensor row \\(line 1\\) has 2 fields, the axis row \\(line 2\\) 3"):
@@ -275,7 +275,7 @@ def test_winter_markers_errors_and_no_events(tmp_path):
     assert load_winter_markers(stance).events is None
     with pytest.raises(GaitDataError, match=r"expected a header row 'FRAME' 'TIME' <marker>"):
         load_winter_markers(write(tmp_path / "a.txt", "\n".join(["'FRAME' 'T'"] + lines[1:5])))
-    missing = r"missing column\(s\) 'RIGHT KNEE X', .*'RIGHT HEEL Y'; available: 'FRAME', 'TIME', 'RIGHT HIP X'"
+    missing = r"missing column\(s\) 'RIGHT KNEE X', .*'RIGHT HEEL Y'; expected .*; found 'FRAME', 'TIME', 'RIGHT HIP X'"
     with pytest.raises(GaitDataError, match=missing):
         load_winter_markers(write(tmp_path / "b.txt", "'FRAME' 'TIME' 'RIGHT HIP'\n'N' 'S' 'X' 'Y'\n1 0 1 2\n"))
     bad = lines[:4] + [lines[4].replace("0.029", "0.01")]  # frame 3 at 0.01 s, after frame 2 at 0.014 s
@@ -462,7 +462,7 @@ def test_csv_errors(tmp_path):
     fails("time,a\n0,1\n1,2,3\n", "line 3 has 3 fields, the header has 2")
     fails("time,a,a\n0,1,1\n1,2,2\n", r"duplicate column name\(s\) 'a'")
     fails("time,a,a [deg]\n0,1,1\n1,2,2\n", "two columns have the same name once their \\[unit\\] is set aside")
-    fails("time,,a\n0,1,1\n1,2,2\n", "header \\(line 1\\) has no name at column 2")
+    fails("time,,a\n0,1,1\n1,2,2\n", "header \\(line 1\\) has an empty column name at position 2")
     fails("time [ms],a\n0,1\n1,2\n", r"column 'time \[ms\]': time must be in seconds")
     fails("time\n0\n1\n", "no sensor columns besides the time column 'time'")
     (tmp_path / "binary.csv").write_bytes(b"time,a\n\xff\xfe\n")

@@ -11,6 +11,7 @@ import csv
 import dataclasses
 import math
 import re
+import shlex
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -233,10 +234,17 @@ def resample_periodic(percent, values, n: int) -> np.ndarray:
 
 
 class _Table:
-    """A delimited text file as strings: ``header`` (stripped names), ``rows`` and their 1-based ``lines``."""
+    """A delimited text table as string cells: ``header`` (column names), ``rows`` and their 1-based file ``lines``.
 
-    def __init__(self, path: Path, delimiter: str):
-        self.path = path
+    Blank lines and ``#`` comment lines are skipped (line numbers stay those of the file) and every
+    cell is stripped. ``delimiter=None`` splits on white space with shell quoting (``'RIB CAGE'`` is
+    one field). The first ``header_rows`` (>= 1) rows are kept in ``headers``, their lines in
+    ``header_lines``; the first must not be all numbers (that is a missing header). One header row
+    names the columns; with more, the caller names them with :meth:`name_columns`.
+    """
+
+    def __init__(self, path, *, delimiter: str | None = ",", header_rows: int = 1):
+        self.path = path = Path(path)
         if not path.exists():
             raise GaitDataError(f"{path}: file not found")
         if path.is_dir():
@@ -245,29 +253,35 @@ class _Table:
             text = path.read_text(encoding="utf-8-sig")
         except UnicodeDecodeError as err:
             raise GaitDataError(f"{path}: not a text file ({err})") from None
-        # blank lines and '#' comment lines are skipped; line numbers stay those of the file
-        numbered = [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip()]
-        numbered = [(i, line) for i, line in numbered if not line.lstrip().startswith("#")]
-        if not numbered:
+        numbered = [(i + 1, s) for i, s in enumerate(text.splitlines()) if s.strip() and not s.lstrip().startswith("#")]
+        if len(numbered) < header_rows:
             raise GaitDataError(f"{path}: empty file (no header row and no data)")
-        parsed = list(csv.reader([line for _, line in numbered], delimiter=delimiter))
-        header = [name.strip() for name in parsed[0]]
-        if all(_is_number(name) for name in header):
+        texts = [s for _, s in numbered]
+        cells = [shlex.split(s) for s in texts] if delimiter is None else csv.reader(texts, delimiter=delimiter)
+        cells = [[c.strip() for c in row] for row in cells]
+        self.headers, self.rows = cells[:header_rows], cells[header_rows:]
+        self.header_lines, self.lines = [i for i, _ in numbered[:header_rows]], [i for i, _ in numbered[header_rows:]]
+        if all(_is_number(name) for name in self.headers[0]):
             raise GaitDataError(f"{path}: no header row (line {numbered[0][0]} holds numbers, expected column names)")
-        for k, name in enumerate(header):
+        if header_rows == 1:
+            self.name_columns(self.headers[0])
+
+    def name_columns(self, names: list[str]) -> None:
+        """Name the columns ``names``: none empty, no two alike, as many as every row has fields."""
+        for k, name in enumerate(names):
             if not name:
                 raise GaitDataError(
-                    f"{path}: header (line {numbered[0][0]}) has an empty column name at position {k + 1}"
+                    f"{self.path}: header (line {self.header_lines[-1]}) has an empty column name at position {k + 1}"
                 )
-        duplicates = sorted({name for name in header if header.count(name) > 1})
+        duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
-            raise GaitDataError(f"{path}: duplicate column name(s) {', '.join(map(repr, duplicates))} in the header")
-        self.header = header
-        self.rows = parsed[1:]
-        self.lines = [i for i, _ in numbered[1:]]
+            raise GaitDataError(
+                f"{self.path}: duplicate column name(s) {', '.join(map(repr, duplicates))} in the header"
+            )
         for line, row in zip(self.lines, self.rows, strict=True):
-            if len(row) != len(header):
-                raise GaitDataError(f"{path}: line {line} has {len(row)} fields, the header has {len(header)}")
+            if len(row) != len(names):
+                raise GaitDataError(f"{self.path}: line {line} has {len(row)} fields, the header has {len(names)}")
+        self.header = list(names)
 
     def has(self, name: str) -> bool:
         return name in self.header
@@ -280,29 +294,42 @@ class _Table:
                 f"expected {', '.join(map(repr, names))}; found {', '.join(map(repr, self.header))}"
             )
 
-    def column(self, name: str) -> np.ndarray:
-        """The column as floats; a non-numeric cell or any empty/NaN/infinite cell is an error."""
+    def need_rows(self, n: int) -> None:
+        if len(self.rows) < n:
+            raise GaitDataError(f"{self.path}: {len(self.rows)} data row(s), need at least {n}")
+
+    def strings(self, name: str) -> list[str]:
         self.require([name])
         k = self.header.index(name)
+        return [row[k] for row in self.rows]
+
+    def column(self, name: str, *, missing_ok: bool = False) -> np.ndarray:
+        """The column as floats. Empty and NaN cells are NaN where ``missing_ok``, errors otherwise;
+        a non-numeric or infinite cell is always an error."""
         out = np.empty(len(self.rows))
-        missing = []
-        for i, (line, row) in enumerate(zip(self.lines, self.rows, strict=True)):
-            cell = row[k].strip()
-            if not cell:
-                missing.append(line)
-                continue
+        for i, (line, cell) in enumerate(zip(self.lines, self.strings(name), strict=True)):
             try:
-                out[i] = float(cell)
+                out[i] = float(cell) if cell else math.nan
             except ValueError:
                 raise GaitDataError(
                     f"{self.path}: column {name!r}: non-numeric value {cell!r} at line {line}"
                 ) from None
-            if not math.isfinite(out[i]):
-                missing.append(line)
-        if missing:
-            shown = ", ".join(map(str, missing[:10])) + (", ..." if len(missing) > 10 else "")
-            raise GaitDataError(f"{self.path}: column {name!r}: empty or NaN/infinite cells at line(s) {shown}")
+        bad = np.flatnonzero(np.isinf(out) if missing_ok else ~np.isfinite(out))
+        if bad.size:
+            shown = ", ".join(str(self.lines[i]) for i in bad[:10]) + (", ..." if bad.size > 10 else "")
+            what = "infinite" if missing_ok else "empty, NaN or infinite"
+            raise GaitDataError(f"{self.path}: column {name!r}: {what} cell(s) at line(s) {shown}")
         return out
+
+    def increasing(self, name: str, values: np.ndarray) -> None:
+        """Raise unless ``values`` (the column ``name``) is strictly increasing."""
+        bad = np.flatnonzero(np.diff(values) <= 0)
+        if bad.size:
+            i = int(bad[0]) + 1
+            raise GaitDataError(
+                f"{self.path}: column {name!r}: not strictly increasing at line {self.lines[i]} "
+                f"({values[i]:g} after {values[i - 1]:g})"
+            )
 
 
 def _is_number(text: str) -> bool:
@@ -323,16 +350,6 @@ def _check_rows(table: _Table, column: str) -> None:
         )
 
 
-def _check_increasing(table: _Table, column: str, values: np.ndarray) -> None:
-    bad = np.flatnonzero(np.diff(values) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        raise GaitDataError(
-            f"{table.path}: column {column!r}: not strictly increasing at line {table.lines[i]} "
-            f"({values[i]:g} after {values[i - 1]:g})"
-        )
-
-
 def _check_percent(table: _Table, column: str, percent: np.ndarray) -> None:
     _check_rows(table, column)
     outside = np.flatnonzero((percent < 0) | (percent > 100))
@@ -341,7 +358,7 @@ def _check_percent(table: _Table, column: str, percent: np.ndarray) -> None:
         raise GaitDataError(
             f"{table.path}: column {column!r}: percent outside [0, 100] at line {table.lines[i]} ({percent[i]:g})"
         )
-    _check_increasing(table, column, percent)
+    table.increasing(column, percent)
 
 
 def _close_cycle(table: _Table, column: str, angles: Mapping[str, np.ndarray], first_is_start: bool) -> None:
@@ -402,7 +419,7 @@ def load_winter(path, cadence: str | None = None) -> GaitCycle:
         if named is not None and cadence is not None and named.group(1) != cadence:
             raise GaitDataError(f"{file}: the file holds the {named.group(1)} cadence, but cadence={cadence!r}")
         cadence = cadence or named.group(1)
-    table = _Table(file, ",")
+    table = _Table(file)
     mean_cols = {j: f"{j.capitalize()} Mean" for j in JOINTS}
     sd_cols = {j: f"{j.capitalize()} Std. Dev." for j in JOINTS}
     table.require(["Percent Stride", *mean_cols.values(), *sd_cols.values()])
@@ -470,7 +487,7 @@ def load_fukuchi(path, side: str = "R") -> GaitCycle:
     """
     path = Path(path)
     _check_choice(path, "side", side, ("R", "L"))
-    table = _Table(path, "\t")
+    table = _Table(path, delimiter="\t")
     columns = {j: f"{side}{j.capitalize()}AngleZ" for j in JOINTS}
     table.require(["Time", *columns.values()])
     time = table.column("Time")
@@ -506,15 +523,13 @@ def _fukuchi_speed(path: Path, subject: str | None, trial: str | None) -> float 
     speeds = path.parent / "speeds_unverified.csv"
     if subject is None or not speeds.is_file():
         return None
-    table = _Table(speeds, ",")
+    table = _Table(speeds)
     table.require(["subject"])
     column = f"{trial}_mps"
     if not table.has(column):
         return None
-    k, s = table.header.index(column), table.header.index("subject")
-    for line, row in zip(table.lines, table.rows, strict=True):
-        if row[s].strip() == subject:
-            cell = row[k].strip()
+    for line, who, cell in zip(table.lines, table.strings("subject"), table.strings(column), strict=True):
+        if who == subject:
             try:
                 return float(cell)
             except ValueError:
@@ -572,7 +587,7 @@ def load_csv(
         if value is None:
             raise GaitDataError(f"{path}: period_s must be a positive number of seconds, got {period_s!r}")
         period_s = value
-    table = _Table(path, ",")
+    table = _Table(path)
 
     lower = {c.lower(): c for c in table.header}
     if "percent" in lower and "time" in lower:
@@ -612,7 +627,7 @@ def load_csv(
         _check_percent(table, index, grid)
     else:
         _check_rows(table, index)
-        _check_increasing(table, index, grid)
+        table.increasing(index, grid)
     angles = {j: table.column(j) for j in joints}
     sd_cols = {j: f"{j}_sd" for j in joints if f"{j}_sd" in sd_names}
     sd = {j: table.column(c) for j, c in sd_cols.items()}

@@ -55,13 +55,12 @@ import csv
 import dataclasses
 import math
 import re
-import shlex
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from .loaders import WINTER_CADENCE_STEPS_PER_MIN, GaitDataError, _frozen, positive_number
+from .loaders import WINTER_CADENCE_STEPS_PER_MIN, GaitDataError, _frozen, _Table, positive_number
 
 __all__ = [
     "SYNTHETIC_SENSORS",
@@ -235,94 +234,6 @@ def reference_phase(t, events) -> np.ndarray:
     return np.where((t >= e[0]) & (t <= e[-1]), np.mod(phase, TWO_PI), np.nan)
 
 
-# --- reading text tables ---------------------------------------------------------------------------
-
-
-class _Text:
-    """A text table as string cells: ``header`` (column names), ``rows`` and their 1-based file ``lines``.
-
-    ``delimiter=None`` splits on white space with shell quoting (``'RIB CAGE'`` is one field). The
-    first ``header_rows`` rows are kept in ``headers``; with one header row it names the columns,
-    otherwise the caller calls :meth:`name_columns`. Blank and ``#`` lines are skipped.
-    """
-
-    def __init__(self, path, *, delimiter: str | None = ",", header_rows: int = 1):
-        self.path = path = Path(path)
-        if not path.exists():
-            raise GaitDataError(f"{path}: file not found")
-        if path.is_dir():
-            raise GaitDataError(f"{path}: is a folder, expected a file")
-        try:
-            text = path.read_text(encoding="utf-8-sig")
-        except UnicodeDecodeError as err:
-            raise GaitDataError(f"{path}: not a text file ({err})") from None
-        numbered = [(i + 1, s) for i, s in enumerate(text.splitlines()) if s.strip() and not s.lstrip().startswith("#")]
-        if len(numbered) < header_rows:
-            raise GaitDataError(f"{path}: empty file (no header row and no data)")
-        texts = [s for _, s in numbered]
-        cells = [shlex.split(s) for s in texts] if delimiter is None else list(csv.reader(texts, delimiter=delimiter))
-        cells = [[c.strip() for c in row] for row in cells]
-        self.headers, self.rows = cells[:header_rows], cells[header_rows:]
-        self.header_lines, self.lines = [i for i, _ in numbered[:header_rows]], [i for i, _ in numbered[header_rows:]]
-        if header_rows == 1:
-            self.name_columns(self.headers[0])
-
-    def name_columns(self, names: list[str]) -> None:
-        for k, name in enumerate(names):
-            if not name:
-                raise GaitDataError(f"{self.path}: header (line {self.header_lines[-1]}) has no name at column {k + 1}")
-        duplicates = sorted({n for n in names if names.count(n) > 1})
-        if duplicates:
-            raise GaitDataError(f"{self.path}: duplicate column name(s) {', '.join(map(repr, duplicates))}")
-        for line, row in zip(self.lines, self.rows, strict=True):
-            if len(row) != len(names):
-                raise GaitDataError(f"{self.path}: line {line} has {len(row)} fields, the header has {len(names)}")
-        self.header = list(names)
-
-    def require(self, names: Sequence[str]) -> None:
-        missing = [n for n in names if n not in self.header]
-        if missing:
-            raise GaitDataError(
-                f"{self.path}: missing column(s) {', '.join(map(repr, missing))}; "
-                f"available: {', '.join(map(repr, self.header))}"
-            )
-
-    def need_rows(self, n: int) -> None:
-        if len(self.rows) < n:
-            raise GaitDataError(f"{self.path}: {len(self.rows)} data row(s), need at least {n}")
-
-    def strings(self, name: str) -> list[str]:
-        self.require([name])
-        k = self.header.index(name)
-        return [row[k] for row in self.rows]
-
-    def column(self, name: str, *, missing_ok: bool = False) -> np.ndarray:
-        """The column as floats. Empty and NaN cells are NaN where ``missing_ok``, errors otherwise."""
-        out = np.empty(len(self.rows))
-        for i, (line, cell) in enumerate(zip(self.lines, self.strings(name), strict=True)):
-            try:
-                out[i] = float(cell) if cell else math.nan
-            except ValueError:
-                raise GaitDataError(
-                    f"{self.path}: column {name!r}: non-numeric value {cell!r} at line {line}"
-                ) from None
-        bad = np.flatnonzero(np.isinf(out) if missing_ok else ~np.isfinite(out))
-        if bad.size:
-            shown = ", ".join(str(self.lines[i]) for i in bad[:10]) + (", ..." if bad.size > 10 else "")
-            what = "infinite" if missing_ok else "empty, NaN or infinite"
-            raise GaitDataError(f"{self.path}: column {name!r}: {what} cell(s) at line(s) {shown}")
-        return out
-
-    def increasing(self, name: str, values: np.ndarray) -> None:
-        bad = np.flatnonzero(np.diff(values) <= 0)
-        if bad.size:
-            i = int(bad[0]) + 1
-            raise GaitDataError(
-                f"{self.path}: column {name!r}: not strictly increasing at line {self.lines[i]} "
-                f"({values[i]:g} after {values[i - 1]:g})"
-            )
-
-
 def _rate(path, rate_hz) -> float:
     rate = positive_number(rate_hz)
     if rate is None:
@@ -398,7 +309,7 @@ def load_fukuchi_grf(
     """
     path = Path(path)
     rate = _rate(path, rate_hz)
-    table = _Text(path, delimiter="\t")
+    table = _Table(path, delimiter="\t")
     table.require(["Time", "Fy1", "Fy2"])
     table.need_rows(2)
     index = table.column("Time")
@@ -449,7 +360,7 @@ def load_gaitmap(folder, foot: str = "left", *, rate_hz: float = GAITMAP_RATE_HZ
         raise GaitDataError(f"{folder}: foot must be 'left' or 'right', got {foot!r}")
     if not folder.is_dir():
         raise GaitDataError(f"{folder}: not a folder (expected imu_sample.csv and stride_events_sample.csv in it)")
-    imu = _Text(folder / "imu_sample.csv", header_rows=2)
+    imu = _Table(folder / "imu_sample.csv", header_rows=2)
     sensors, axes = imu.headers
     if len(sensors) != len(axes):
         raise GaitDataError(
@@ -464,7 +375,7 @@ def load_gaitmap(folder, foot: str = "left", *, rate_hz: float = GAITMAP_RATE_HZ
     imu.need_rows(2)
     index = imu.column("sample")
     imu.increasing("sample", index)
-    strides = _Text(folder / "stride_events_sample.csv")
+    strides = _Table(folder / "stride_events_sample.csv")
     feet, ic = strides.strings("foot"), strides.column("ic")
     rows = [i for i, f in enumerate(feet) if f == foot]
     if not rows:
@@ -540,7 +451,7 @@ def load_winter_markers(path) -> SensorStream:
     Source: D. A. Winter, *Biomechanics and Motor Control of Human Movement*, Appendix A, Table A.1.
     """
     path = Path(path)
-    table = _Text(path, delimiter=None, header_rows=2)
+    table = _Table(path, delimiter=None, header_rows=2)
     markers, axes = table.headers[0][2:], table.headers[1][2:]
     if table.headers[0][:2] != ["FRAME", "TIME"] or len(axes) != 2 * len(markers):
         raise GaitDataError(
@@ -786,7 +697,7 @@ def _split_unit(column: str) -> tuple[str, str]:
 
 def load_events_csv(path) -> np.ndarray:
     """Heel-strike times (s) from an events CSV (a ``time`` column, strictly increasing, >= 2 rows; see above)."""
-    table = _Text(path)
+    table = _Table(path)
     table.require(["time"])
     table.need_rows(2)
     events = table.column("time")
@@ -808,7 +719,7 @@ def load_stream_csv(
         name: the stream's name; default the file's stem.
     """
     path = Path(path)
-    table = _Text(path)
+    table = _Table(path)
     columns = {_split_unit(c)[0]: c for c in table.header}  # sensor name -> column name
     if len(columns) != len(table.header):
         raise GaitDataError(f"{path}: two columns have the same name once their [unit] is set aside")
