@@ -143,6 +143,11 @@ def compute(
             raise ValueError("phase: --events needs --data (the built-in walk has its own)")
         stream, change = builtin_stream()
         if sensors is not None:
+            unknown = [name for name in sensors if name not in stream.signals]
+            if unknown:
+                raise ValueError(
+                    f"phase: --sensors {unknown} are not in the built-in walk ({', '.join(stream.sensors)})"
+                )
             stream = dataclasses.replace(
                 stream, signals={s: stream.signals[s] for s in sensors}, units={s: stream.units[s] for s in sensors}
             )
@@ -155,6 +160,7 @@ def compute(
         train.array(sensors),
         sensors,
         events=None if train.events is None or train.events.size < 3 else train.events,
+        fusion=fusion,
     )
     other = (
         hopf_from_statistics(training.statistics) if fusion == "kalman" else kalman_from_statistics(training.statistics)

@@ -19,7 +19,8 @@ def walk_files(tmp_path_factory):
 def test_phase_job_on_a_csv_stream(walk_files, tmp_path, capsys):
     stream, data, events = walk_files
     out = tmp_path / "out"
-    argv = ["phase", "--data", str(data), "--events", str(events), "--train-fraction", "0.5", "--out", str(out)]
+    argv = ["phase", "--data", str(data), "--events", str(events), "--train-fraction", "0.5", "--fusion", "hopf"]
+    argv += ["--out", str(out)]
     assert main(argv) == 0
     printed = json.loads(capsys.readouterr().out)
     summary = json.loads((out / "summary.json").read_text())
@@ -27,7 +28,9 @@ def test_phase_job_on_a_csv_stream(walk_files, tmp_path, capsys):
     assert set(summary["phase_error"]) == {"fused", "thigh", "shank", "pressure"}
     for entry in summary["phase_error"].values():
         assert entry["rms_pct"] > 0 and entry["median_abs_pct"] > 0
-    assert summary["phase_error"]["fused"]["rms_pct"] < 3.0  # percent of the stride
+    assert summary["fusion"] == "hopf" and summary["phase_error"]["fused"] == summary["comparison"]["fused_hopf"]
+    assert summary["phase_error"]["fused"]["rms_pct"] < 5.0  # percent of the stride; it lags after the speed change
+    assert summary["comparison"]["fused_kalman"]["rms_pct"] < 3.0
     assert summary["phase_error"]["fused"]["rms_pct"] < summary["phase_error"]["shank"]["rms_pct"]
     assert {"fused_kalman", "fused_hopf", "adaptive_hopf.thigh", "hilbert.pressure"} <= set(summary["comparison"])
     assert 0 < summary["latency_us_per_sample"] < 1e4
@@ -40,7 +43,7 @@ def test_phase_job_on_a_csv_stream(walk_files, tmp_path, capsys):
     assert {"time_s", "reference", "fused_kalman", "fused_hopf", "phase_thigh"} <= set(rows[0])
     during = [r for r in rows if 30.2 < float(r["time_s"]) < 30.8]
     assert during and all(r["phase_shank"] == "" for r in during)  # a missing sensor has no phase
-    assert all(r["fused_kalman"] != "" for r in during)  # the fusion goes on
+    assert all(r["fused_kalman"] != "" and r["fused_hopf"] != "" for r in during)  # the fusion goes on
     assert float(rows[-1]["time_s"]) == pytest.approx(stream.t[-1])
 
 
@@ -51,6 +54,7 @@ def test_phase_job_on_a_csv_stream(walk_files, tmp_path, capsys):
         (["--data", "{data}", "--train-fraction", "1.5"], "train-fraction must lie in"),
         (["--events", "{data}"], "--events needs --data"),
         (["--data", "{data}.missing"], "missing"),
+        (["--sensors", "thigh,elbow"], "['elbow'] are not in the built-in walk"),
     ],
 )
 def test_phase_job_errors(walk_files, tmp_path, capsys, args, message):
