@@ -337,7 +337,16 @@ def test_synthetic_walk_waveforms_follow_the_cadence():
     # eq. 12: right minus left, positive in right single support (10-50 %), negative in left (60-100 %)
     pct, pressure = 100 * fast.true_phase / TWO_PI, fast.signals["pressure"]
     assert np.all(pressure[(pct > 11) & (pct < 49)] > 0.7) and np.all(pressure[(pct > 61) & (pct < 99)] < -0.7)
-    assert 1.1 < pressure.max() < 1.2 and np.abs(pressure[np.abs(pct - 5) < 0.3]).max() < 0.05  # double support
+
+    def stance_load(cycle):  # one foot, body weights: Winter's double hump over the first 60 % of its cycle
+        s = np.mod(cycle, 1.0) / 0.6
+        return np.where(s < 1, 1.2 * np.sin(np.pi * s) + 0.4 * np.sin(3 * np.pi * s), 0.0)
+
+    np.testing.assert_allclose(pressure, stance_load(pct / 100) - stance_load(pct / 100 - 0.5), atol=1e-12)
+    # the hump's peak: d/dx (1.2 sin x + 0.4 sin 3x) = 0 at x = pi / 4, where it is 0.8 sqrt(2) BW
+    assert pressure.max() == pytest.approx(0.8 * np.sqrt(2), abs=1e-3)
+    # double support at 5 %: both feet carry the same load, so the composite crosses zero
+    assert np.abs(pressure[np.abs(pct - 5) < 0.3]).max() < 0.05
 
 
 def test_synthetic_walk_breakpoints():
@@ -376,8 +385,17 @@ def test_synthetic_walk_noise_and_drift():
     alone = synthetic_walk(60.0, sensors=("thigh",), noise=0.03, drift=0.0)  # its own stream: the same noise
     assert np.array_equal(alone.signals["thigh"], noisy.signals["thigh"])
     drifting = synthetic_walk(60.0, noise=0.0, drift=2.0)
-    bias = drifting.signals["shank"] - clean.signals["shank"]
-    assert 1.0 < np.sqrt(np.mean(bias**2)) < 3.0 and np.max(np.abs(np.diff(bias))) * 100 < 2.0  # slow: < 2 deg/s
+    unit = synthetic_walk(60.0, noise=0.0, drift=1.0)
+    biases = {name: drifting.signals[name] - clean.signals[name] for name in ("thigh", "shank")}
+    for name, bias in biases.items():
+        # the same slow wave for every size: linear in drift
+        np.testing.assert_allclose(bias, 2.0 * (unit.signals[name] - clean.signals[name]), atol=1e-9)
+        # four sinusoids of amplitude drift / sqrt(2) with periods of 20 s or more bound the bias and its rate
+        peak = 4 * 2.0 / np.sqrt(2)
+        assert np.max(np.abs(bias)) <= peak
+        assert np.max(np.abs(np.diff(bias) / np.diff(drifting.t))) <= peak * TWO_PI / 20
+        assert np.sqrt(np.mean(bias**2)) > 0.5  # and it is there
+    assert not np.allclose(biases["thigh"], biases["shank"])  # each inclination drifts its own way
     assert np.array_equal(drifting.signals["pressure"], clean.signals["pressure"])  # drift is for inclinations
 
 
