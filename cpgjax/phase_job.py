@@ -70,8 +70,9 @@ def _adaptive_hopf(train: SensorStream, test: SensorStream, sensors, omega: floa
     on the training part, run over the training part (its phase offset aligned there to the
     reference) and on over the test part; ``(T_test, S)`` gait phases."""
     params = AdaptiveHopf(omega0=omega)
-    x = np.concatenate([train.array(sensors), test.array(sensors)])
-    mean, sd = np.nanmean(train.array(sensors), 0), np.nanstd(train.array(sensors), 0)
+    trained = train.array(sensors)
+    x = np.concatenate([trained, test.array(sensors)])
+    mean, sd = np.nanmean(trained, 0), np.nanstd(trained, 0)
     t = np.concatenate([train.t, test.t])
     dt = np.diff(t, prepend=t[0])
     drive = jnp.asarray((x - mean) / sd)

@@ -36,7 +36,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array
 
-from ..gait.streams import reference_phase
+from ..gait.streams import detect_heel_strikes, reference_phase
 from .fusion import (
     HopfFusion,
     KalmanFusion,
@@ -228,10 +228,10 @@ def realtime(estimator: PhaseEstimator) -> Realtime:
 
 
 def cycle_starts(t, signal, smooth_s: float = 0.1) -> np.ndarray:
-    """Times where ``signal`` (``(T,)``, NaN allowed) crosses its median upwards, from below
-    -0.2 to above +0.2 of its SD after a moving average over ``smooth_s`` (hysteresis), at
-    sub-sample precision; crossings closer than half the median interval to the previous are
-    dropped. Phase zero of streams without heel-strike events."""
+    """Phase zero of streams without heel-strike events: where ``signal`` (``(T,)``, NaN allowed,
+    interpolated over) rises through the middle of its range after a moving average over
+    ``smooth_s``, by :func:`cpgjax.gait.detect_heel_strikes` (onset half-way between its 5th and
+    95th percentiles, re-arm a quarter of the way), at sub-sample precision."""
     t = np.asarray(t, float)
     x = np.asarray(signal, float)
     good = np.isfinite(x)
@@ -239,24 +239,10 @@ def cycle_starts(t, signal, smooth_s: float = 0.1) -> np.ndarray:
         raise ValueError(f"cycle_starts: fewer than 16 valid samples ({good.sum()})")
     x = np.interp(t, t[good], x[good])
     width = max(1, int(round(smooth_s / np.median(np.diff(t)))))
-    x = np.convolve(x, np.ones(width) / width, mode="same") - np.median(x)
-    band = 0.2 * np.std(x)
-    times, armed = [], False
-    for i in range(1, x.size):
-        if x[i] < -band:
-            armed = True
-        elif armed and x[i - 1] < 0 <= x[i]:
-            times.append(t[i - 1] + (t[i] - t[i - 1]) * (-x[i - 1]) / (x[i] - x[i - 1]))
-            armed = False
-    times = np.asarray(times)
+    times = detect_heel_strikes(t, np.convolve(x, np.ones(width) / width, mode="same"), threshold=0.5, min_stance_s=0)
     if times.size < 3:
         raise ValueError(f"cycle_starts: found {times.size} cycles; need at least 3")
-    keep = [0]
-    half = 0.5 * np.median(np.diff(times))
-    for i in range(1, times.size):
-        if times[i] - times[keep[-1]] >= half:
-            keep.append(i)
-    return times[keep]
+    return times
 
 
 @dataclasses.dataclass(frozen=True)
@@ -289,7 +275,7 @@ def train_estimator(
 ) -> tuple[PhaseEstimator, Training]:
     """Train a :class:`PhaseEstimator` on a recording: times ``(T,)`` s, ``signals`` ``(T, S)``
     (NaN where missing), sensor ``names``. ``events``: heel strikes of the reference leg (phase
-    0); without them phase zero is where the first sensor crosses its median upwards
+    0); without them phase zero is where the first sensor rises through the middle of its range
     (:func:`cycle_starts`). ``fusion``: ``"kalman"`` or ``"hopf"``; ``gain_per_omega``: each
     observer's gain ``lambda`` in units of its model's ``omega0``; ``q``: the Kalman filter's
     process noise (Sigma_1, rad^2/s^3; default of :func:`kalman_from_statistics`);

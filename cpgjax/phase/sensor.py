@@ -28,6 +28,7 @@ Phases: the model's phase zero is ``x`` crossing zero downwards (:func:`cpgjax.f
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import equinox as eqx
@@ -199,6 +200,7 @@ def _standardise(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return (x - mean) / sd, mean[..., 0], sd[..., 0]
 
 
+@functools.lru_cache(maxsize=4)
 def _shape_grid(samples: int):
     """Cycles of eq. (2) at omega0 = 1 over the start grid: their states at phase zero, periods,
     scales and standardised ``x`` curves ``(K, M)``."""
@@ -237,8 +239,8 @@ def fit_sensors(templates, period_s: float, config: FitConfig = SENSOR_FIT) -> S
     )
     errors = np.where(np.isfinite(np.asarray(errors)), np.asarray(errors), np.inf)
     best = np.argmin(errors, axis=1)  # (S,)
-    x_mean = np.asarray(shapes.orbit[:, :, 0]).mean(1)[best]
-    x_sd = np.asarray(shapes.orbit[:, :, 0]).std(1)[best]
+    x = np.asarray(shapes.orbit[:, :, 0])[best]
+    x_mean, x_sd = x.mean(1), x.std(1)
     problems = _Problem(
         target=jnp.asarray(target),
         state_scale=jnp.asarray(np.asarray(shapes.scale)[best]),
