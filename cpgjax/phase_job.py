@@ -24,7 +24,6 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -32,7 +31,7 @@ from ._jobs import machine_info, run_job
 from .gait.reference import PhaseTrajectory
 from .gait.streams import SensorStream, load_stream_csv, synthetic_walk
 from .phase import metrics as M
-from .phase.baselines import AdaptiveHopf, adaptive_hopf_init, adaptive_hopf_update, hilbert_phase
+from .phase.baselines import AdaptiveHopf, adaptive_hopf_phases, hilbert_phase
 from .phase.estimator import FUSIONS, estimate, realtime, train_estimator
 from .phase.fusion import confidence_weights, hopf_from_statistics, kalman_from_statistics
 
@@ -69,23 +68,12 @@ def _adaptive_hopf(train: SensorStream, test: SensorStream, sensors, omega: floa
     """The adaptive-frequency Hopf baseline per sensor: driven by the sensor's signal normalised
     on the training part, run over the training part (its phase offset aligned there to the
     reference) and on over the test part; ``(T_test, S)`` gait phases."""
-    params = AdaptiveHopf(omega0=omega)
     trained = train.array(sensors)
     x = np.concatenate([trained, test.array(sensors)])
     mean, sd = np.nanmean(trained, 0), np.nanstd(trained, 0)
     t = np.concatenate([train.t, test.t])
-    dt = np.diff(t, prepend=t[0])
-    drive = jnp.asarray((x - mean) / sd)
-
-    def lane(signal):
-        def step(state, inputs):
-            return adaptive_hopf_update(params, state, *inputs)
-
-        _, phase = jax.lax.scan(step, adaptive_hopf_init(params), (jnp.asarray(dt), signal))
-        return phase
-
-    phases = np.asarray(jax.jit(jax.vmap(lane, in_axes=1, out_axes=1))(drive), float)
-    return _aligned_test(phases, train)
+    phases = adaptive_hopf_phases(AdaptiveHopf(omega0=omega), t, (x - mean) / sd)
+    return _aligned_test(np.asarray(phases, float), train)
 
 
 def _aligned_test(phases: np.ndarray, train: SensorStream) -> np.ndarray:

@@ -1,13 +1,20 @@
 """Baselines: the adaptive-frequency Hopf oscillator learns a drive's frequency (Righetti, Buchli &
 Ijspeert 2006); the Hilbert phase equals scipy's and a cosine's closed form."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.signal
 
-from cpgjax.phase.baselines import AdaptiveHopf, adaptive_hopf_init, adaptive_hopf_update, hilbert_phase
+from cpgjax.phase.baselines import (
+    AdaptiveHopf,
+    adaptive_hopf_init,
+    adaptive_hopf_phases,
+    adaptive_hopf_update,
+    hilbert_phase,
+)
 
 OMEGA = 2 * np.pi / 1.1
 
@@ -136,3 +143,18 @@ def test_hilbert_phase_interpolates_nan():
 def test_hilbert_phase_rejects_bad_signal(signal, match):
     with pytest.raises(ValueError, match=match):
         hilbert_phase(signal)
+
+
+def test_adaptive_hopf_phases_run_the_update_over_a_recording():
+    params = AdaptiveHopf(omega0=5.0)
+    t = np.arange(100) * 0.01
+    signals = np.stack([np.cos(5.5 * t), np.sin(4.5 * t)], -1)
+    signals[50:60, 1] = np.nan
+    phases = np.asarray(adaptive_hopf_phases(params, t, signals))
+    update = eqx.filter_jit(adaptive_hopf_update)
+    for k in range(2):
+        state, expected = adaptive_hopf_init(params), []
+        for i in range(t.size):
+            state, phase = update(params, state, t[i] - t[max(i - 1, 0)], signals[i, k])
+            expected.append(float(phase))
+        np.testing.assert_allclose(phases[:, k], expected, atol=1e-5)

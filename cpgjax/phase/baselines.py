@@ -12,6 +12,7 @@ transform (offline).
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -21,7 +22,7 @@ from ..oscillators import HopfParams, hopf
 from ..simulate import rk4_step
 from .fusion import _GAIT_OMEGA, _param, _wrap_2pi
 
-__all__ = ["AdaptiveHopf", "adaptive_hopf_init", "adaptive_hopf_update", "hilbert_phase"]
+__all__ = ["AdaptiveHopf", "adaptive_hopf_init", "adaptive_hopf_phases", "adaptive_hopf_update", "hilbert_phase"]
 
 
 class AdaptiveHopf(eqx.Module):
@@ -89,6 +90,23 @@ def adaptive_hopf_update(params: AdaptiveHopf, state: Array, dt: ArrayLike, sign
     h = jnp.asarray(dt, dtype) / params.substeps
     state = lax.fori_loop(0, params.substeps, lambda _, y: rk4_step(_adaptive_field, 0.0, y, h, args), state)
     return state, _wrap_2pi(jnp.arctan2(state[1], state[0]))
+
+
+@eqx.filter_jit
+def adaptive_hopf_phases(params: AdaptiveHopf, t: ArrayLike, signals: ArrayLike) -> Array:
+    """The oscillator run over a recording, one per column of ``signals`` (``(T, S)``, normalised,
+    NaN where missing) at times ``t`` (``(T,)`` s), each started on its cycle at phase 0: the
+    phases ``(T, S)`` (rad, ``[0, 2 pi)``) of :func:`adaptive_hopf_update` sample by sample."""
+    t = jnp.asarray(t)
+    dt = jnp.diff(t, prepend=t[:1])
+
+    def lane(signal):
+        def step(state, inputs):
+            return adaptive_hopf_update(params, state, *inputs)
+
+        return lax.scan(step, adaptive_hopf_init(params), (dt, signal))[1]
+
+    return jax.vmap(lane, in_axes=1, out_axes=1)(jnp.asarray(signals))
 
 
 def hilbert_phase(signal: ArrayLike) -> np.ndarray:

@@ -49,6 +49,7 @@ from .fusion import (
     kalman_update,
     phase_statistics,
 )
+from .metrics import align_offset, wrap
 from .observer import observer_init, observer_state, observer_step
 from .sensor import SENSOR_FIT, SensorFit, SensorModel, cycle_templates, fit_sensors
 
@@ -321,11 +322,11 @@ def train_estimator(
     calibration = np.zeros((len(names), 2, calibration_harmonics))
     for k in range(len(names)):
         phi, ref = raw[use[:, k], k], reference[use[:, k]]
-        shift[k] = np.angle(np.mean(np.exp(1j * (phi - ref))))
+        shift[k] = align_offset(phi, ref)
         phi = np.mod(phi - shift[k], 2 * np.pi)
         h = np.arange(1, calibration_harmonics + 1)
         design = np.column_stack([np.ones_like(phi), np.cos(np.outer(phi, h)), np.sin(np.outer(phi, h))])
-        coef = np.linalg.lstsq(design, np.angle(np.exp(1j * (ref - phi))), rcond=None)[0]
+        coef = np.linalg.lstsq(design, wrap(ref - phi), rcond=None)[0]
         shift[k] -= coef[0]
         calibration[k] = coef[1:].reshape(2, calibration_harmonics)
     sensors = dataclasses.replace(
