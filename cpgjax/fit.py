@@ -59,6 +59,7 @@ __all__ = [
     "FitResult",
     "FitStatus",
     "MODELS",
+    "aligned_cycles",
     "aligned_errors",
     "extended_model",
     "fit",
@@ -616,15 +617,25 @@ def _cycles(net, y0, period, config: FitConfig):
     )
 
 
-def _cycle_errors(cycle, problems: _Problem, samples: int) -> tuple[np.ndarray, np.ndarray]:
+def aligned_cycles(curves: Array, targets: Array, weights: Array | None = None) -> tuple[Array, Array, Array]:
+    """:func:`aligned_errors` over a batch: ``curves`` and ``targets`` ``(B, M, J)``, ``weights``
+    ``(B, J)`` or None. Returns the per-joint mean squared errors ``(B, J)``, the shifts
+    ``(B,)`` (fractions of the cycle) and the curves shifted to their targets' time origin
+    ``(B, M, J)`` (exactly, as trigonometric interpolants)."""
+    mse, shift = jax.vmap(aligned_errors, in_axes=(0, 0, None if weights is None else 0))(curves, targets, weights)
+    m = curves.shape[1]
+    k = jnp.fft.rfftfreq(m, 1.0 / m)
+    spectrum = jnp.fft.rfft(curves, axis=1) * jnp.exp(2j * jnp.pi * k[None, :] * shift[:, None])[..., None]
+    return mse, shift, jnp.fft.irfft(spectrum, m, axis=1)
+
+
+def _cycle_errors(cycle, problems: _Problem) -> tuple[np.ndarray, np.ndarray]:
     """Per lane: the RMS per joint (deg) of a batch of limit cycles' read-outs against the
     targets, and the read-outs shifted to the targets' time origin, ``(B, M, J)`` (NaN where no
     cycle was found)."""
     curves = jnp.einsum("bmn,bjn->bmj", cycle.orbit[:, :, 0, :], problems.readout)
-    mse, shift = jax.vmap(aligned_errors)(curves, problems.target, problems.weights)
-    k = jnp.fft.rfftfreq(samples, 1.0 / samples)
-    spectrum = jnp.fft.rfft(curves, axis=1) * jnp.exp(2j * jnp.pi * k[None, :] * shift[:, None])[..., None]
-    return np.sqrt(np.asarray(mse)), np.asarray(jnp.fft.irfft(spectrum, samples, axis=1))
+    mse, _, aligned = aligned_cycles(curves, problems.target, problems.weights)
+    return np.sqrt(np.asarray(mse)), np.asarray(aligned)
 
 
 def _stack(trees):
@@ -672,13 +683,13 @@ def fit(
             for i, (m, t) in enumerate(zip(models, targets, strict=True))
         ]
     )
-    design_rms, design_cycles = _cycle_errors(start, problems, config.samples)
+    design_rms, design_cycles = _cycle_errors(start, problems)
     y_start = jnp.where(found[:, None, None], start.state, y0)
     u = jax.vmap(_encode)(template, y_start, jnp.where(found, start.period, periods), problems)
     u, history, iterations, plateau = minimise(_loss, u, template, problems, config, progress)
     net, y_fit, period = jax.vmap(_decode)(u, template, problems)
     cycle = _cycles(net, y_fit, period, config)
-    rms, cycles = _cycle_errors(cycle, problems, config.samples)
+    rms, cycles = _cycle_errors(cycle, problems)
     cycle_period = np.asarray(cycle.period)
     multiplier = np.abs(np.asarray(cycle.leading_multiplier))
     fit_mse, _ = jax.vmap(lambda n, y, T, p: _orbit_errors(n, y, T, p, config.samples))(net, y_fit, period, problems)

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from ..fit import FitConfig, aligned_errors, minimise
+from ..fit import FitConfig, aligned_cycles, aligned_errors, minimise
 from ..limit_cycle import Field, _advance, _states, asymptotic_phase, find_limit_cycle
 from ..oscillators import AsymmetricVdPParams, asymmetric_van_der_pol
 
@@ -268,14 +268,10 @@ def fit_sensors(templates, period_s: float, config: FitConfig = SENSOR_FIT) -> S
         _field(params), y0, period=period_s, steps_per_period=m, settle_periods=config.settle_periods
     )
     readout = offset[:, None] + scale[:, None] * cycle.orbit[:, :, 0]
-    mse, shift = jax.vmap(lambda c, g: aligned_errors(c[:, None], g[:, None]))(readout, jnp.asarray(target))
+    mse, shift, aligned = aligned_cycles(readout[..., None], jnp.asarray(target)[..., None])
     multiplier = np.abs(np.asarray(cycle.leading_multiplier))
     on_period = np.abs(np.asarray(cycle.period) / period_s - 1) < 0.01
     converged = np.asarray(cycle.found) & (multiplier < 1) & on_period & plateau & np.isfinite(history[:, -1])
-    k = np.fft.rfftfreq(m, 1.0 / m)
-    aligned = np.fft.irfft(
-        np.fft.rfft(np.asarray(readout), axis=1) * np.exp(2j * np.pi * k * np.asarray(shift)[:, None]), m
-    )
     isochron = jax.tree.map(
         lambda *xs: jnp.stack(xs),
         *[
@@ -295,7 +291,7 @@ def fit_sensors(templates, period_s: float, config: FitConfig = SENSOR_FIT) -> S
     return SensorFit(
         model=model,
         templates=templates,
-        cycles=aligned * sd[:, None] + mean[:, None],
+        cycles=np.asarray(aligned[..., 0]) * sd[:, None] + mean[:, None],
         orbit=np.asarray(cycle.orbit),
         start_rms=start_rms,
         multiplier=multiplier,
