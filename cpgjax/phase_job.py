@@ -64,20 +64,18 @@ def builtin_stream() -> tuple[SensorStream, float]:
     return stream, 0.6 * BUILTIN_DURATION_S
 
 
-def _adaptive_hopf(train: SensorStream, test: SensorStream, sensors, omega: float) -> np.ndarray:
+def _adaptive_hopf(stream: SensorStream, train: SensorStream, omega: float) -> np.ndarray:
     """The adaptive-frequency Hopf baseline per sensor: driven by the sensor's signal normalised
-    on the training part, run over the training part (its phase offset aligned there to the
-    reference) and on over the test part; ``(T_test, S)`` gait phases."""
-    trained = train.array(sensors)
-    x = np.concatenate([trained, test.array(sensors)])
-    mean, sd = np.nanmean(trained, 0), np.nanstd(trained, 0)
-    t = np.concatenate([train.t, test.t])
-    phases = adaptive_hopf_phases(AdaptiveHopf(omega0=omega), t, (x - mean) / sd)
+    on the training part, run over the whole stream (its phase offset aligned to the reference on
+    the training part); ``(T_test, S)`` gait phases."""
+    trained = train.array(stream.sensors)
+    drive = (stream.array() - np.nanmean(trained, 0)) / np.nanstd(trained, 0)
+    phases = adaptive_hopf_phases(AdaptiveHopf(omega0=omega), stream.t, drive)
     return _aligned_test(np.asarray(phases, float), train)
 
 
 def _aligned_test(phases: np.ndarray, train: SensorStream) -> np.ndarray:
-    """Phases over train + test ``(T, S)``, shifted by their circular mean offset to the
+    """Phases over the whole stream ``(T, S)`` (train, then test), shifted by their circular mean offset to the
     training reference over its second half (if events exist), test rows returned."""
     n = train.t.size
     if train.events is not None and train.events.size >= 2:
@@ -158,9 +156,8 @@ def compute(
     samples = test.array(sensors)
     estimates = {name: estimate(e, test.t, samples) for name, e in estimators.items()}
     omega = float(np.median(training.statistics.omega))
-    baselines = {"adaptive_hopf": _adaptive_hopf(train, test, sensors, omega)}
-    hilbert = np.stack([hilbert_phase(np.concatenate([train.signals[s], test.signals[s]])) for s in sensors], -1)
-    baselines["hilbert"] = _aligned_test(hilbert, train)
+    hilbert = np.stack([hilbert_phase(stream.signals[s]) for s in sensors], -1)
+    baselines = {"adaptive_hopf": _adaptive_hopf(stream, train, omega), "hilbert": _aligned_test(hilbert, train)}
     latency = _latency_us(est, test, sensors)
     has_events = test.events is not None and test.events.size >= 2
     reference = test.reference_phase() if has_events else None
