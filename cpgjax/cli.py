@@ -43,8 +43,48 @@ def main(argv: list[str] | None = None) -> int:
     )
     ph.add_argument("--fusion", default="kalman", choices=("kalman", "hopf"), help="fusion (default: %(default)s)")
     ph.add_argument("--out", default="cpgjax-phase", help="output folder (default: %(default)s)")
+    wk = sub.add_parser("walk", help="the nominal CPG-driven gait of the MJX biped (stick diagram, summary.json)")
+    wk.add_argument("--out", default="cpgjax-walk", help="output folder (default: %(default)s)")
+    wk.add_argument("--duration", type=float, default=30.0, help="simulated seconds (default: %(default)s)")
+    wk.add_argument("--contact-reset", action="store_true", help="reset the CPG's phase at heel strikes")
+    wk.add_argument(
+        "--search", type=int, default=0, metavar="K", help="first search the gains for K iterations (default: none)"
+    )
+    rb = sub.add_parser("robustness", help="fall rates of MJX bipeds under pushes: hybrid vs van der Pol vs Rayleigh")
+    rb.add_argument("--n", type=int, default=512, help="scenarios, each run with 3 CPGs (default: %(default)s)")
+    rb.add_argument(
+        "--out", default="cpgjax-robustness", help="output folder, resumed if it exists (default: %(default)s)"
+    )
+    rb.add_argument("--seed", type=int, default=0, help="seed of the scenarios (default: %(default)s)")
+    rb.add_argument("--batch-size", type=int, default=256, help="scenarios per MJX batch (default: %(default)s)")
+    rb.add_argument("--duration", type=float, default=8.0, help="simulated seconds per rollout (default: %(default)s)")
+    rb.add_argument("--contact-reset", action="store_true", help="reset the CPGs' phase at heel strikes")
     args = parser.parse_args(argv)
-    if args.command == "phase":
+    if args.command in ("walk", "robustness"):
+        try:
+            if args.command == "walk":
+                from .walk_job import run
+
+                summary = run(
+                    args.out, duration_s=args.duration, contact_reset=args.contact_reset, search_iterations=args.search
+                )
+                keys = ("fell", "duration_s", "distance_m", "step_length_m", "speed_m_s", "runtime_s")
+            else:
+                from .robustness_job import run
+
+                summary = run(
+                    args.out,
+                    n=args.n,
+                    seed=args.seed,
+                    batch_size=args.batch_size,
+                    duration_s=args.duration,
+                    contact_reset=args.contact_reset,
+                )
+                keys = ("n", "rollouts", "fall_rate", "fall_rate_by_oscillator", "runtime_s")
+        except ValueError as err:
+            parser.error(str(err))
+        brief = {k: summary[k] for k in keys}
+    elif args.command == "phase":
         from .phase_job import run
 
         try:

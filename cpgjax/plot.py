@@ -77,11 +77,15 @@ def recovery(ts, ys, cycle, error, path: Path) -> Path:
     return _save(fig, path)
 
 
-def stick_diagram(points: dict, step_length_m: float, path: Path, every: int = 20) -> Path:
-    """Fig. 10: stick diagram of the planar biped walking with the CPG's angles."""
+def stick_diagram(points: dict, step_length_m: float, path: Path, every: int = 20, title: str | None = None) -> Path:
+    """Fig. 10: stick diagram of the planar biped walking with the CPG's angles (the trunk too
+    where ``points`` has one)."""
     fig, ax = plt.subplots(figsize=(12, 3.8))
     n = points["hip"].shape[0]
     for k in range(0, n, every):
+        if "trunk" in points:
+            trunk = np.stack([points["hip"][k], points["trunk"][k]])
+            ax.plot(trunk[:, 0], trunk[:, 1], color="k", lw=0.8, alpha=0.8)
         for leg, color in (("a", "tab:blue"), ("b", "tab:red")):
             chain = np.stack(
                 [points["hip"][k], points[f"knee_{leg}"][k], points[f"ankle_{leg}"][k], points[f"toe_{leg}"][k]]
@@ -91,7 +95,7 @@ def stick_diagram(points: dict, step_length_m: float, path: Path, every: int = 2
     ax.set(
         xlabel="x (m)",
         ylabel="z (m)",
-        title=f"Stick diagram (Fig. 10): step length {step_length_m:.3f} m (paper: 0.63 m)",
+        title=title or f"Stick diagram (Fig. 10): step length {step_length_m:.3f} m (paper: 0.63 m)",
     )
     ax.set_aspect("equal")
     return _save(fig, path)
@@ -362,4 +366,104 @@ def phase_figures(run, out: Path) -> list[Path]:
         )
         ax.legend(fontsize=8)
         paths.append(_save(fig, out / "phase_time_scaling.png"))
+    return paths
+
+
+def walk_figures(result, out: Path) -> list[Path]:
+    """``cpgjax walk``: the stick diagram (Fig. 10) of two strides in steady state, the joint
+    angles against the CPG's targets and the foot loads over three strides."""
+    s = result.summary
+    period = s["stride_period_s"]
+    t = result.t
+    start = min(10.0, max(t[-1] - 3 * period, 0.0))
+    window = (t >= start) & (t < start + 2 * period)
+    dt = t[1] - t[0]
+    points = {k: v[window] for k, v in result.points.items()}
+    step = s["step_length_m"]
+    title = (
+        f"MJX biped, CPG + PD: step length {step:.2f} m (paper: 0.63 m), {s['speed_m_s']:.2f} m/s"
+        if step == step
+        else "MJX biped, CPG + PD"
+    )
+    paths = [stick_diagram(points, step, out / "stick_diagram.png", every=max(1, round(0.06 / dt)), title=title)]
+
+    window = (t >= start) & (t < start + 3 * period)
+    q = result.qpos[window]
+    measured = {
+        "thigh": q[:, [3, 6]] - q[:, [2]],
+        "knee": q[:, [4, 7]],
+        "ankle": q[:, [5, 8]],
+    }
+    fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    for ax, (name, angle) in zip(axes, measured.items(), strict=False):
+        for leg, color in ((0, "tab:blue"), (1, "tab:red")):
+            ax.plot(t[window], np.rad2deg(angle[:, leg]), color=color, label=f"leg {'ab'[leg]}")
+            ax.plot(t[window], np.rad2deg(result.targets[name][window, leg]), "--", color=color, lw=0.9)
+        ax.set(ylabel=f"{name} (deg)")
+    axes[0].set_title("Joint angles (solid) and the CPG's targets (dashed); thighs to the vertical")
+    axes[0].legend(loc="upper right")
+    axes[3].plot(t[window], result.load[window, 0], color="tab:blue")
+    axes[3].plot(t[window], result.load[window, 1], color="tab:red")
+    axes[3].set(ylabel="foot load (N)", xlabel="t (s)")
+    paths.append(_save(fig, out / "joint_angles.png"))
+    return paths
+
+
+def robustness_figures(study, out: Path) -> list[Path]:
+    """``cpgjax robustness``: fall rate against push magnitude, gait phase and direction per
+    oscillator, the phase-magnitude map of the hybrid CPG, and recovery times."""
+    s, res = study.summary, study.results
+    force_edges, phase_edges = np.asarray(s["force_bins_n"]), np.asarray(s["phase_bins_rad"])
+    by = s["by_oscillator"]
+
+    def nan(v):
+        return np.asarray([np.nan if x is None else x for x in v], float)
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    for oscillator, row in by.items():
+        axes[0].plot((force_edges[:-1] + force_edges[1:]) / 2, nan(row["fall_rate_by_force"]), "o-", label=oscillator)
+        axes[1].plot(
+            100 * (phase_edges[:-1] + phase_edges[1:]) / (4 * np.pi),
+            nan(row["fall_rate_by_phase"]),
+            "o-",
+            label=oscillator,
+        )
+        names = list(row["fall_rate_by_direction"])
+        axes[2].plot(names, nan(row["fall_rate_by_direction"].values()), "o-", label=oscillator)
+    axes[0].set(xlabel="push magnitude (N, over 0.1 s)", ylabel="fall rate", title="Fall rate by push magnitude")
+    axes[1].set(xlabel="gait phase at the push (% of the stride, 0 = heel strike of leg b)", title="by gait phase")
+    axes[2].set(xlabel="push direction (nearest)", title="by direction")
+    for ax in axes:
+        ax.set_ylim(-0.02, 1.02)
+    axes[0].legend()
+    paths = [_save(fig, out / "fall_rate_sweeps.png")]
+
+    hybrid = res["oscillator"] == "hybrid"
+    grid = np.full((len(force_edges) - 1, len(phase_edges) - 1), np.nan)
+    fi = np.clip(np.digitize(res["push_force_n"][hybrid], force_edges) - 1, 0, grid.shape[0] - 1)
+    pi = np.clip(np.digitize(res["push_phase_rad"][hybrid], phase_edges) - 1, 0, grid.shape[1] - 1)
+    for a in range(grid.shape[0]):
+        for b in range(grid.shape[1]):
+            cell = res["fell"][hybrid][(fi == a) & (pi == b)]
+            grid[a, b] = cell.mean() if cell.size else np.nan
+    fig, (ax_map, ax_rec) = plt.subplots(1, 2, figsize=(12, 4.2))
+    image = ax_map.imshow(
+        grid,
+        origin="lower",
+        aspect="auto",
+        vmin=0,
+        vmax=1,
+        cmap="magma_r",
+        extent=(0, 100, force_edges[0], force_edges[-1]),
+    )
+    fig.colorbar(image, ax=ax_map, label="fall rate")
+    ax_map.set(xlabel="gait phase at the push (% of the stride)", ylabel="push magnitude (N)", title="Hybrid CPG")
+    for oscillator in by:
+        rec = res["recovery_s"][(res["oscillator"] == oscillator) & np.isfinite(res["recovery_s"])]
+        if rec.size:
+            ax_rec.hist(rec, bins=30, histtype="step", label=oscillator)
+    ax_rec.set(xlabel="recovery time after the push (s)", ylabel="rollouts", title="Return to the CPG's cycle")
+    if ax_rec.get_legend_handles_labels()[0]:
+        ax_rec.legend()
+    paths.append(_save(fig, out / "fall_rate_map.png"))
     return paths

@@ -10,11 +10,22 @@ the hip velocity of ``theta9 = A9 cos(omega t)`` is negative, so the CPG is a
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from .design import DesignSpec, SwitchedSpec, design, paper_couplings
 from .network import SwitchedNetwork
 
-__all__ = ["PAPER_NAMES", "TABLE_1", "TABLE_2", "paper_cpg", "paper_cpg_spec", "paper_initial_state"]
+__all__ = [
+    "BASES",
+    "OSCILLATORS",
+    "PAPER_NAMES",
+    "TABLE_1",
+    "TABLE_2",
+    "dampings",
+    "paper_cpg",
+    "paper_cpg_spec",
+    "paper_initial_state",
+]
 
 PAPER_NAMES = ("theta3", "theta9", "theta12")
 HIP = 1
@@ -63,9 +74,33 @@ def paper_cpg_spec(omega: float = 1.0, table_1: dict = TABLE_1, table_2: dict = 
     return SwitchedSpec(negative=half("half_1"), positive=half("half_2"), signal_index=HIP)
 
 
-def paper_cpg(omega: float = 1.0) -> SwitchedNetwork:
-    """The paper's switched 3-oscillator CPG (eqs. 17-19), designed by harmonic balance."""
-    return design(paper_cpg_spec(omega))
+#: the oscillator families compared with the hybrid one (Pina Filho & Dutra, section 6)
+OSCILLATORS = ("hybrid", "vdp", "rayleigh")
+#: how a van der Pol or Rayleigh oscillator's damping matches a hybrid's (eps, delta):
+#: ``same_eps`` keeps the hybrid's eps (van der Pol) or delta (Rayleigh), ``equal_total_damping``
+#: gives it eps + delta
+BASES = ("same_eps", "equal_total_damping")
+
+
+def dampings(oscillator: str, basis: str, eps, delta) -> tuple:
+    """(eps, delta) of an oscillator of family ``oscillator`` compared with a hybrid of (eps, delta)."""
+    if oscillator not in OSCILLATORS or basis not in BASES:
+        raise ValueError(f"dampings: oscillator {oscillator!r} must be in {OSCILLATORS} and basis {basis!r} in {BASES}")
+    total = basis == "equal_total_damping"
+    if oscillator == "hybrid":
+        return eps, delta
+    if oscillator == "vdp":
+        return (np.add(eps, delta) if total else eps), np.zeros_like(delta)
+    return np.zeros_like(eps), (np.add(eps, delta) if total else delta)
+
+
+def paper_cpg(omega: float = 1.0, oscillator: str = "hybrid", basis: str = "same_eps") -> SwitchedNetwork:
+    """The paper's switched 3-oscillator CPG (eqs. 17-19), designed by harmonic balance; with
+    ``oscillator="vdp"`` or ``"rayleigh"``, the same CPG built from that family instead, damped as
+    ``basis`` says (:func:`dampings`)."""
+    eps, delta = dampings(oscillator, basis, np.asarray(TABLE_1["eps"]), np.asarray(TABLE_1["delta"]))
+    table = dict(TABLE_1, eps=tuple(map(float, eps)), delta=tuple(map(float, delta)))
+    return design(paper_cpg_spec(omega, table_1=table))
 
 
 def paper_initial_state() -> jnp.ndarray:

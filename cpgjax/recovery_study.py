@@ -31,28 +31,17 @@ import numpy as np
 from ._jobs import machine_info, run_job
 from .design import DesignSpec, design
 from .limit_cycle import LimitCycle, asymptotic_phase, find_limit_cycle, perturb, recovery
-from .network import HybridNetwork, SwitchedNetwork
-from .presets import PAPER_NAMES, TABLE_1, paper_cpg_spec, paper_initial_state
+from .network import HybridNetwork
+from .presets import BASES, OSCILLATORS, PAPER_NAMES, dampings, paper_cpg, paper_initial_state
 from .simulate import simulate
 
 __all__ = ["BASES", "TYPES", "Study", "compute", "run"]
 
-TYPES = ("hybrid", "vdp", "rayleigh")
-BASES = ("same_eps", "equal_total_damping")
+TYPES = OSCILLATORS
 AMPLITUDE_DEG = 50.0  # the hip's amplitude A9 of Table 2
 DEFAULT_DAMPING = 0.1  # the hip's eps = delta of Table 1
 DAMPING = (0.02, 0.05, 0.1, 0.2, 0.5, 1.0)  # swept hybrid eps = delta
 STEPS = 128  # RK4 steps per period of every flow
-
-
-def _dampings(kind: str, basis: str, eps, delta):
-    """(eps, delta) of an oscillator of ``kind`` compared with a hybrid of (eps, delta)."""
-    total = basis == "equal_total_damping"
-    if kind == "hybrid":
-        return eps, delta
-    if kind == "vdp":
-        return (np.add(eps, delta) if total else eps), np.zeros_like(delta)
-    return np.zeros_like(eps), (np.add(eps, delta) if total else delta)
 
 
 def _oscillator(eps: float, delta: float, omega: float) -> HybridNetwork:
@@ -60,12 +49,6 @@ def _oscillator(eps: float, delta: float, omega: float) -> HybridNetwork:
         amplitude=[AMPLITUDE_DEG], offset=[0.0], eps=[eps], delta=[delta], ratio=(1,), omega=omega, names=("x",)
     )
     return design(spec)
-
-
-def _cpg(kind: str, basis: str, omega: float) -> SwitchedNetwork:
-    eps, delta = _dampings(kind, basis, np.asarray(TABLE_1["eps"]), np.asarray(TABLE_1["delta"]))
-    table = dict(TABLE_1, eps=tuple(map(float, eps)), delta=tuple(map(float, delta)))
-    return design(paper_cpg_spec(omega, table_1=table))
 
 
 def _stack(trees):
@@ -162,7 +145,7 @@ def compute(
     # --- single oscillators: every (kind, basis, damping) in one batch (the hybrid appears once)
     labels = [("hybrid", None, d) for d in damping]
     labels += [(k, b, d) for k in ("vdp", "rayleigh") for b in BASES for d in damping]
-    nets = [_oscillator(*_dampings(k, b or "same_eps", d, d), omega) for k, b, d in labels]
+    nets = [_oscillator(*dampings(k, b or "same_eps", d, d), omega) for k, b, d in labels]
     systems = _stack(nets)
     start = jnp.broadcast_to(jnp.array([[0.8 * AMPLITUDE_DEG], [0.0]]), (len(nets), 2, 1))
     cycles = find_limit_cycle(systems, start, period=T, steps_per_period=STEPS, throw=True)
@@ -216,7 +199,7 @@ def compute(
 
     # --- the paper's CPG and its van der Pol and Rayleigh counterparts (joint angles perturbed)
     cpg_labels = [("hybrid", None)] + [(k, b) for k in ("vdp", "rayleigh") for b in BASES]
-    cpg_nets = [_cpg(kind, basis or "same_eps", omega) for kind, basis in cpg_labels]
+    cpg_nets = [paper_cpg(omega, kind, basis or "same_eps") for kind, basis in cpg_labels]
     cpg_cycles = _stack(  # one at a time: one compile serves all five (same shapes)
         [find_limit_cycle(net, paper_initial_state(), period=T, steps_per_period=STEPS, throw=True) for net in cpg_nets]
     )

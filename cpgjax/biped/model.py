@@ -1,0 +1,174 @@
+"""The planar biped in MJCF (``biped.xml``), its layout, and randomised bodies for MJX batches.
+
+The model is the paper's planar biped (Pina Filho & Dutra, Fig. 10: femur and tibia 0.37 m, foot
+0.11 m) with a trunk, segment masses and inertias from Winter's anthropometric table (the XML's
+header gives the derivation). Its degrees of freedom, in ``qpos`` order: the trunk's horizontal
+and vertical position (m) and pitch (rad, forward lean positive), then per leg ``a`` and ``b`` the
+hip (thigh flexion relative to the trunk), knee (flexion) and ankle (dorsiflexion), in radians.
+Only the heel and toe spheres of the feet collide, with the floor; a touch sensor per foot reads
+the normal load (N).
+
+Settings chosen for MJX speed (``benchmarks/bench_biped.py`` measures them):
+
+* 4 sphere-plane contacts (heel and toe of each foot), selected by contype/conaffinity rather than
+  meshes or capsule feet: sphere-plane is MJX's cheapest collision and one contact per geom
+  (a capsule against the plane gives two);
+* pyramidal friction cones, condim 3 (planar walking needs no torsional or rolling friction);
+* the Newton solver with 2 iterations and 6 line-search iterations: with 4 contacts and 6 joint
+  limits it converges in one or two, and MJX runs every iteration of every lane;
+* a 5 ms timestep (200 Hz, a real biped's control rate), semi-implicit Euler; joint armature
+  0.02 kg m^2 keeps the explicit PD torques of the light feet stable at that step.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from jaxtyping import Array, ArrayLike
+from mujoco import mjx
+
+__all__ = [
+    "ANTHROPOMETRY",
+    "BODY_MASS_KG",
+    "JOINTS",
+    "MODEL_XML",
+    "BodyVariation",
+    "load_model",
+    "forward",
+    "kinematics",
+    "make_data",
+    "put_model",
+    "skeleton",
+    "step",
+    "vary",
+]
+
+MODEL_XML = Path(__file__).with_name("biped.xml")
+BODY_MASS_KG = 50.0
+#: Winter (2009) Table 4.1: segment mass / body mass, centre of mass / segment length (from the
+#: proximal end), radius of gyration about the centre of mass / segment length; and the lengths (m).
+ANTHROPOMETRY = {
+    "trunk": {"mass": 0.678, "com": 0.626, "gyration": 0.496, "length": 0.435},
+    "thigh": {"mass": 0.100, "com": 0.433, "gyration": 0.323, "length": 0.37},
+    "shank": {"mass": 0.0465, "com": 0.433, "gyration": 0.302, "length": 0.37},
+    "foot": {"mass": 0.0145, "com": 0.50, "gyration": 0.475, "length": 0.11},
+}
+#: the actuated joints, in ``ctrl`` order (and ``qpos[3:]``)
+JOINTS = ("hip_a", "knee_a", "ankle_a", "hip_b", "knee_b", "ankle_b")
+ROOT_X, ROOT_Z, PITCH = 0, 1, 2
+TRUNK_BODY = 1
+SEGMENTS = ("thigh", "shank", "foot")  # the bodies of each leg, in body order
+
+
+def _broadcasting(fn):
+    """``fn`` traced with NumPy's rank promotion allowed: MJX relies on it internally, and the
+    test suite (and any caller) may set ``jax_numpy_rank_promotion="raise"`` for its own code."""
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with jax.numpy_rank_promotion("allow"):
+            return fn(*args, **kwargs)
+
+    return wrapped
+
+
+make_data = _broadcasting(mjx.make_data)
+kinematics = _broadcasting(mjx.kinematics)
+forward = _broadcasting(mjx.forward)
+step = _broadcasting(mjx.step)
+
+
+def load_model() -> mujoco.MjModel:
+    """The biped as a C MuJoCo model (``biped.xml``)."""
+    return mujoco.MjModel.from_xml_path(str(MODEL_XML))
+
+
+def put_model(model: mujoco.MjModel | None = None) -> mjx.Model:
+    """The biped (or ``model``) on the default JAX device, as an MJX model."""
+    return mjx.put_model(load_model() if model is None else model)
+
+
+class BodyVariation(eqx.Module):
+    """A body drawn around the nominal one: per-segment mass factors, a leg-length factor and the
+    sole friction coefficient. Leaves are scalars, or carry a batch axis for a batch of bodies.
+
+    ``mass``: factors ``(4,)`` on the trunk, thigh, shank and foot masses (both legs alike), each
+    segment's inertia scaling with it; ``length``: factor on the femur, tibia and foot lengths,
+    which moves the knees, ankles, soles and segment centres of mass and scales the leg inertias
+    by its square; ``friction``: sliding friction of the soles.
+    """
+
+    mass: Array = eqx.field(converter=jnp.asarray, default=(1.0, 1.0, 1.0, 1.0))
+    length: Array = eqx.field(converter=jnp.asarray, default=1.0)
+    friction: Array = eqx.field(converter=jnp.asarray, default=1.0)
+
+    def __check_init__(self):
+        if self.mass.shape[-1:] != (4,):
+            raise ValueError(f"BodyVariation: mass must have shape (..., 4), got {self.mass.shape}")
+
+
+@functools.cache
+def layout() -> dict[str, np.ndarray]:
+    """Indices in the shipped model: the bodies of each leg segment (``"thigh"``, ... ``(2,)``, legs
+    a, b), the sole spheres (``"sole"``: heel a, heel b, toe a, toe b), every body's parent."""
+    model = load_model()
+    ids = {s: np.asarray([model.body(f"{s}_{leg}").id for leg in "ab"]) for s in SEGMENTS}
+    ids["sole"] = np.asarray([model.geom(f"{end}_{leg}").id for end in ("heel", "toe") for leg in "ab"])
+    ids["parent"] = np.asarray(model.body_parentid)
+    return ids
+
+
+def vary(mx: mjx.Model, variation: BodyVariation) -> mjx.Model:
+    """``mx`` (the shipped biped) with the body of ``variation`` (one body: vmap over a batch).
+
+    Leg lengths scale the positions of the shank and foot bodies in their parents, of the leg
+    segments' centres of mass and of the soles.
+    """
+    ids = layout()
+    dtype = mx.body_mass.dtype
+    mass_factor = jnp.ones(mx.nbody, dtype).at[TRUNK_BODY].set(variation.mass[0])
+    length_factor = jnp.ones(mx.nbody, dtype)
+    for i, segment in enumerate(SEGMENTS):
+        mass_factor = mass_factor.at[ids[segment]].set(variation.mass[i + 1])
+        length_factor = length_factor.at[ids[segment]].set(variation.length)
+    # a body's own position (in its parent) scales with its parent's length: shanks and feet
+    parent_length = length_factor[ids["parent"]]
+    sole = ids["sole"]
+    geom_pos = mx.geom_pos.at[sole].multiply(variation.length)
+    geom_friction = mx.geom_friction.at[sole, 0].set(variation.friction)
+    return mx.tree_replace(
+        {
+            "body_mass": mx.body_mass * mass_factor,
+            "body_inertia": mx.body_inertia * (mass_factor * length_factor**2)[:, None],
+            "body_ipos": mx.body_ipos * length_factor[:, None],
+            "body_pos": mx.body_pos * parent_length[:, None],
+            "geom_pos": geom_pos,
+            "geom_friction": geom_friction,
+        }
+    )
+
+
+def skeleton(mx: mjx.Model, qpos: ArrayLike) -> dict[str, Array]:
+    """The stick figure of joint positions ``qpos`` ``(T, 9)``: (x, z) points in metres, ``(T, 2)``
+    each, named as :class:`cpgjax.biped.kinematics.BipedPose` (``hip``, ``knee_a``, ``ankle_a``,
+    ``toe_a``, ...) plus ``trunk`` (the top of the trunk)."""
+    model = load_model()
+    base = make_data(mx)
+    top = np.asarray([0.0, 0.0, ANTHROPOMETRY["trunk"]["length"]])
+
+    def frame(q):
+        d = kinematics(mx, base.replace(qpos=q))
+        points = {"hip": d.xpos[TRUNK_BODY], "trunk": d.xpos[TRUNK_BODY] + d.xmat[TRUNK_BODY] @ top}
+        for leg in "ab":
+            points[f"knee_{leg}"] = d.xpos[model.body(f"shank_{leg}").id]
+            points[f"ankle_{leg}"] = d.xpos[model.body(f"foot_{leg}").id]
+            points[f"toe_{leg}"] = d.geom_xpos[model.geom(f"toe_{leg}").id]
+        return {k: v[..., ::2] for k, v in points.items()}
+
+    return jax.vmap(frame)(jnp.asarray(qpos))

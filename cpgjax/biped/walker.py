@@ -1,0 +1,482 @@
+"""CPG-driven walking of the planar biped in MJX: ``reset``, ``step`` and ``rollout`` over a pytree state.
+
+One :class:`Walker` is one biped: its CPG (any network of :mod:`cpgjax.network`, in radians), its
+controller :class:`Gains`, its body (:class:`~cpgjax.biped.model.BodyVariation`), a
+:class:`Push` and initial-state errors. Every leaf may carry a leading batch axis; :func:`rollout`
+vmaps over it, so thousands of bipeds, each with its own body, CPG and disturbance, run in one
+``lax.scan`` in which each step integrates the CPG with :func:`cpgjax.network_step` (RK4) and
+the body with ``mjx.step``.
+
+The control law, per step (angles in radians, torques in N m):
+
+* **CPG to joint targets** (the paper's kinematics, :mod:`cpgjax.biped.kinematics`): the hip
+  oscillator ``theta9`` is the angle between the thighs, so the thighs' targets relative to the
+  vertical are ``-theta9 / 2`` (leg a) and ``+theta9 / 2`` (leg b); the knee targets are the knee
+  oscillators' flexions ``theta3`` and ``-theta12``. Leg b is in stance while the hip velocity is
+  negative (the first half of Table 2), leg a in the other half.
+* **Ankles** follow Winter's normative ankle pattern (:class:`cpgjax.gait.PhaseTrajectory`)
+  indexed by the CPG's phase ``phi = atan2(-theta9' / omega, theta9)`` (0 at leg b's heel strike,
+  ``pi`` at leg a's), each leg's half-cycle of stance mapped onto Winter's 60 % of stance.
+* **PD torques** track the targets. The hips track thigh angles in the world frame, like
+  SIMBICON (Yin, Loken & van de Panne, 2007); the swing thigh's target also moves with the
+  balance feedback ``balance_d (x_com - x_stance_ankle) + balance_v x_com'``.
+* **Trunk**: the loaded legs' hips hold the trunk at the lean angle (a PD on the pitch), in
+  proportion to the feet's touch-sensor loads, and so take up what the swing hip applies to the
+  trunk: the hip torques sum to the trunk's PD torque.
+* **Contact feedback** (optional, ``Gains.contact_reset = 1``): a phase reset. At each heel
+  strike (a foot landing ahead of the other after at least ``AIRBORNE_S`` in the air), the CPG's
+  hip is set to its design state of that heel strike (theta9 = +-A9 at rest, eqs. 20-22: the
+  extreme of its initial state), its knees left as they are.
+
+Falls (trunk below half the standing height, pitch beyond 0.8 rad) and non-finite states set
+``done``; a done lane freezes and never stops the batch.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike
+from mujoco import mjx
+
+from ..gait.normative import normative_gait
+from ..gait.reference import PhaseTrajectory
+from ..network import HybridNetwork, SwitchedNetwork, convert_units, time_scale
+from ..presets import paper_cpg, paper_initial_state
+from ..simulate import network_step
+from . import model
+from .model import PITCH, ROOT_X, TRUNK_BODY, BodyVariation, layout, vary
+
+__all__ = [
+    "Gains",
+    "Outcome",
+    "Push",
+    "Trace",
+    "WalkState",
+    "Walker",
+    "default_walker",
+    "gait_phase",
+    "outcome",
+    "reset",
+    "rollout",
+    "step",
+    "targets",
+]
+
+STANDING_HEIGHT_M = 0.81  # trunk (hip) height of the standing model
+FALL_HEIGHT = 0.5  # a fall: the hip below this fraction of the standing height ...
+FALL_PITCH_RAD = 0.8  # ... or the trunk leaning more than this
+CONTACT_N = 25.0  # a foot is on the ground above this touch load (5 % of body weight)
+AIRBORNE_S = 0.1  # a touchdown ends at least this long in the air
+ERROR_TAU_S = 0.25  # time constant of the filtered tracking error (recovery after a push)
+HIP = 1  # the hip oscillator theta9 in the paper's CPG order (theta3, theta9, theta12)
+
+
+def _array(default):
+    return eqx.field(converter=jnp.asarray, default=default)
+
+
+class Gains(eqx.Module):
+    """Controller gains (N m/rad and N m s/rad), the trunk's lean (rad), the balance feedback
+    (rad/m, rad s/m), the ankle pattern's scale, the stance fraction of the ankle pattern's
+    cycle and the contact feedback switch (0 or 1). The defaults are the final mean of the robust
+    cross-entropy search of :mod:`cpgjax.biped.search` (the README gives the call), rounded."""
+
+    hip_kp: Array = _array(456.0)
+    hip_kd: Array = _array(45.0)
+    knee_kp: Array = _array(403.0)
+    knee_kd: Array = _array(15.5)
+    ankle_kp: Array = _array(154.0)
+    ankle_kd: Array = _array(4.5)
+    trunk_kp: Array = _array(881.0)
+    trunk_kd: Array = _array(75.0)
+    lean: Array = _array(0.117)
+    balance_d: Array = _array(0.583)
+    balance_v: Array = _array(0.29)
+    ankle_scale: Array = _array(0.586)
+    contact_reset: Array = _array(0.0)
+
+
+class Push(eqx.Module):
+    """An external force on the trunk's centre of mass: ``force`` N along ``direction`` (rad in the
+    sagittal plane, 0 forward, pi/2 up) for ``duration`` s, starting at the first time after
+    ``after`` s that the CPG's phase passes ``phase`` (rad, 0 = leg b's heel strike). A zero force
+    is no push."""
+
+    phase: Array = _array(0.0)
+    force: Array = _array(0.0)
+    direction: Array = _array(0.0)
+    duration: Array = _array(0.1)
+    after: Array = _array(5.0)
+
+
+class Walker(eqx.Module):
+    """One biped (or a batch: a leading axis on any leaf): CPG, gains, body, push, initial state.
+
+    ``cpg`` is in radians; ``omega`` (rad/s) its gait frequency, used to read its phase;
+    ``ankle`` Winter's ankle pattern in radians (one joint); ``cpg_state`` the CPG's initial state
+    ``(2, n)``; ``speed`` the initial forward speed (m/s); ``qpos_error`` and ``qvel_error``
+    ``(9,)`` are added to the initial joint positions and velocities (rad, m, per s).
+    """
+
+    cpg: HybridNetwork | SwitchedNetwork
+    omega: Array = eqx.field(converter=jnp.asarray)
+    ankle: PhaseTrajectory
+    cpg_state: Array = eqx.field(converter=jnp.asarray)
+    gains: Gains = eqx.field(default_factory=Gains)
+    body: BodyVariation = eqx.field(default_factory=BodyVariation)
+    push: Push = eqx.field(default_factory=Push)
+    speed: Array = _array(1.26)
+    qpos_error: Array = _array((0.0,) * 9)
+    qvel_error: Array = _array((0.0,) * 9)
+
+    def broadcast(self, n: int) -> Walker:
+        """A batch of ``n`` copies of this (unbatched) biped: every leaf with a leading axis ``n``,
+        ready for :func:`equinox.tree_at` to give each lane its own values."""
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), self)
+
+
+def default_walker(
+    period_s: float = 1.325, *, oscillator: str = "hybrid", basis: str = "same_eps", harmonics: int = 6
+) -> Walker:
+    """The paper's CPG (Tables 1-2, radians; or its van der Pol or Rayleigh counterpart, see
+    :func:`cpgjax.presets.paper_cpg`) at a stride period of ``period_s`` seconds, with the default
+    gains, the nominal body and no push; Winter's natural-cadence ankle pattern to ``harmonics``
+    harmonics."""
+    if not period_s > 0:
+        raise ValueError(f"default_walker: period_s must be > 0, got {period_s}")
+    omega = 2 * math.pi / period_s
+    cpg = time_scale(convert_units(paper_cpg(1.0, oscillator, basis), "rad"), omega)
+    ankle = PhaseTrajectory.from_cycle(normative_gait("natural"), harmonics=harmonics, joints=("ankle",))
+    return Walker(cpg=cpg, omega=omega, ankle=ankle.to_radians(), cpg_state=jnp.deg2rad(paper_initial_state()))
+
+
+def gait_phase(cpg_state: Array, omega: ArrayLike) -> Array:
+    """The CPG's gait phase in ``[0, 2 pi)`` (rad): the angle of the hip oscillator in its
+    ``(theta9, -theta9' / omega)`` plane, 0 at its maximum (leg b's heel strike)."""
+    phase = jnp.arctan2(-cpg_state[1, HIP] / omega, cpg_state[0, HIP])
+    return jnp.mod(phase, 2 * jnp.pi)
+
+
+class Targets(NamedTuple):
+    """Joint targets of one CPG state: thigh angles to the vertical, knee flexions and ankle
+    dorsiflexions (rad, ``(2,)``: legs a, b) and their rates (rad/s); ``stance_b``: leg b in stance."""
+
+    thigh: Array
+    knee: Array
+    ankle: Array
+    thigh_rate: Array
+    knee_rate: Array
+    ankle_rate: Array
+    stance_b: Array
+    phase: Array
+
+
+def _ankle_phase(phase: Array, stance: float = 0.6) -> tuple[Array, Array]:
+    """Winter's cycle phase (rad) of a leg at CPG leg phase ``phase`` (0 = its heel strike): the
+    CPG's half cycle of stance onto Winter's ``stance`` fraction; and ``d psi / d phase``."""
+    phase = jnp.mod(phase, 2 * jnp.pi)
+    in_stance = phase < jnp.pi
+    rate = jnp.where(in_stance, 2 * stance, 2 * (1 - stance))
+    psi = jnp.where(in_stance, 2 * stance * phase, 2 * jnp.pi * stance + rate * (phase - jnp.pi))
+    return psi, rate
+
+
+def targets(walker: Walker, cpg_state: Array) -> Targets:
+    """The joint targets of ``walker``'s controller at CPG state ``cpg_state`` ``(2, 3)`` (rad)."""
+    theta, rate = cpg_state[0], cpg_state[1]
+    phase = gait_phase(cpg_state, walker.omega)
+    leg_phase = jnp.stack([phase - jnp.pi, phase])  # leg a lands at pi, leg b at 0
+    psi, dpsi = _ankle_phase(leg_phase)
+    scale = walker.gains.ankle_scale
+    ankle = scale * walker.ankle.angles(psi)[:, 0]
+    ankle_rate = scale * walker.ankle.velocities(psi, dpsi * walker.omega)[:, 0]
+    half = jnp.asarray([-0.5, 0.5])
+    return Targets(
+        thigh=half * theta[HIP],
+        knee=jnp.stack([theta[0], -theta[2]]),
+        ankle=ankle,
+        thigh_rate=half * rate[HIP],
+        knee_rate=jnp.stack([rate[0], -rate[2]]),
+        ankle_rate=ankle_rate,
+        stance_b=rate[HIP] < 0,
+        phase=phase,
+    )
+
+
+def _torques(walker: Walker, goal: Targets, data: mjx.Data) -> Array:
+    """PD joint torques ``(6,)`` (hip a, knee a, ankle a, hip b, knee b, ankle b), N m."""
+    g = walker.gains
+    ids = layout()
+    q, dq = data.qpos[3:].reshape(2, 3), data.qvel[3:].reshape(2, 3)
+    pitch, pitch_rate = data.qpos[PITCH], data.qvel[PITCH]
+    thigh, thigh_rate = q[:, 0] - pitch, dq[:, 0] - pitch_rate
+    feet = ids["foot"]
+    stance_ankle_x = jnp.where(goal.stance_b, data.xpos[feet[1], 0], data.xpos[feet[0], 0])
+    balance = g.balance_d * (data.subtree_com[TRUNK_BODY, 0] - stance_ankle_x) + g.balance_v * data.qvel[ROOT_X]
+    swing = jnp.stack([goal.stance_b, ~goal.stance_b]).astype(q.dtype)
+    hip_pd = g.hip_kp * (goal.thigh + swing * balance - thigh) + g.hip_kd * (goal.thigh_rate - thigh_rate)
+    trunk = g.trunk_kp * (g.lean - pitch) - g.trunk_kd * pitch_rate
+    load = data.sensordata[:2]
+    weight = load / (load[0] + load[1] + CONTACT_N)
+    free = jnp.sum((1 - weight) * hip_pd)
+    hip = (1 - weight) * hip_pd + weight * (trunk - free)
+    knee = g.knee_kp * (goal.knee - q[:, 1]) + g.knee_kd * (goal.knee_rate - dq[:, 1])
+    ankle = g.ankle_kp * (goal.ankle - q[:, 2]) + g.ankle_kd * (goal.ankle_rate - dq[:, 2])
+    return jnp.stack([hip, knee, ankle], axis=1).reshape(6)
+
+
+class WalkState(eqx.Module):
+    """The state of one rollout (a batch: leading axes), with the running measurements.
+
+    ``done`` / ``fell``: the lane stopped (a fall or a non-finite state) / fell; ``t_fall`` (s,
+    inf if not); ``x0``: the trunk's initial position (m); ``contact`` ``(2,)``: feet on the
+    ground; ``loaded_at`` ``(2,)``: when each foot was last on the ground (s); ``last_foot`` (-1
+    none, 0 leg a, 1 leg b) and ``last_x``: the latest heel strike and its ankle position;
+    ``step_sum`` and ``steps``: summed step lengths (m) and their count, between heel strikes of
+    alternate feet after ``SETTLE_S``; ``push_start`` (s, inf until the push),
+    ``error``: the filtered tracking error (rad), ``error_sum`` / ``error_n``: its sum before the
+    push, ``last_exceed``: the last time after the push it exceeded its recovery tolerance.
+    """
+
+    data: mjx.Data
+    cpg: Array
+    done: Array
+    fell: Array
+    t_fall: Array
+    x0: Array
+    contact: Array
+    loaded_at: Array
+    last_foot: Array
+    last_x: Array
+    step_sum: Array
+    steps: Array
+    push_start: Array
+    prev_phase: Array
+    error: Array
+    error_sum: Array
+    error_n: Array
+    last_exceed: Array
+
+
+SETTLE_S = 2.0  # measurements of steps and of the nominal tracking error start here
+
+
+def reset(mx: mjx.Model, walker: Walker) -> WalkState:
+    """The initial state of one biped: its joints at the CPG's initial targets, the trunk at the
+    lean angle and the initial speed, the lowest sole on the floor, plus the initial errors."""
+    mx = vary(mx, walker.body)
+    goal = targets(walker, walker.cpg_state)
+    legs = jnp.stack([goal.thigh + walker.gains.lean, goal.knee, goal.ankle], axis=1).reshape(6)
+    qpos = jnp.concatenate([jnp.asarray([0.0, 0.0, 1.0]) * walker.gains.lean, legs]) + walker.qpos_error
+    data = model.make_data(mx)
+    sole = layout()["sole"]
+    low = jnp.min(model.kinematics(mx, data.replace(qpos=qpos)).geom_xpos[sole, 2] - mx.geom_size[sole, 0])
+    qpos = qpos.at[1].add(-low)
+    qvel = jnp.zeros(9).at[ROOT_X].set(walker.speed) + walker.qvel_error
+    data = model.forward(mx, data.replace(qpos=qpos, qvel=qvel))
+    false = jnp.asarray(False)
+    zero = jnp.asarray(0.0)
+    inf = jnp.asarray(jnp.inf)
+    return WalkState(
+        data=data,
+        cpg=walker.cpg_state,
+        done=false,
+        fell=false,
+        t_fall=inf,
+        x0=qpos[ROOT_X],
+        contact=data.sensordata[:2] > CONTACT_N,
+        loaded_at=jnp.zeros(2),
+        last_foot=jnp.asarray(-1),
+        last_x=zero,
+        step_sum=zero,
+        steps=jnp.asarray(0),
+        push_start=inf,
+        prev_phase=goal.phase,
+        error=zero,
+        error_sum=zero,
+        error_n=jnp.asarray(0),
+        last_exceed=zero,
+    )
+
+
+def _wrap(angle: Array) -> Array:
+    return jnp.mod(angle + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+def _touchdown_state(walker: Walker, cpg: Array, leg_b: Array) -> Array:
+    """The CPG state of a heel strike (the phase reset): the hip at its design extreme at rest
+    (+A9 at leg b's, -A9 at leg a's), the knees and all rates unchanged."""
+    amplitude = jnp.abs(jnp.max(walker.cpg_state[0, HIP]))
+    hip = jnp.where(leg_b, amplitude, -amplitude)
+    return cpg.at[0, HIP].set(hip).at[1, HIP].set(0.0)
+
+
+def step(mx: mjx.Model, walker: Walker, state: WalkState) -> WalkState:
+    """One control and physics step of one biped (``mx`` already varied to its body)."""
+    data, g, push = state.data, walker.gains, walker.push
+    t = data.time
+    dt = mx.opt.timestep
+    goal = targets(walker, state.cpg)
+    # the push starts the first time after push.after that the gait phase passes push.phase
+    ahead, before = _wrap(goal.phase - push.phase), _wrap(state.prev_phase - push.phase)
+    starts = (t >= push.after) & (before < 0) & (ahead >= 0) & jnp.isinf(state.push_start)
+    push_start = jnp.where(starts, t, state.push_start)
+    pushing = (t >= push_start) & (t < push_start + push.duration)
+    force = jnp.where(pushing, push.force, 0.0) * jnp.stack([jnp.cos(push.direction), 0.0, jnp.sin(push.direction)])
+    xfrc = data.xfrc_applied.at[TRUNK_BODY, :3].set(force)
+    new = model.step(mx, data.replace(ctrl=_torques(walker, goal, data), xfrc_applied=xfrc))
+
+    cpg = network_step(walker.cpg, t, state.cpg, dt)
+    contact = new.sensordata[:2] > CONTACT_N
+    # a touchdown: a foot loaded after AIRBORNE_S in the air (not the bounces of an impact)
+    touchdown = contact & ~state.contact & (t - state.loaded_at > AIRBORNE_S)
+    loaded_at = jnp.where(contact, new.time, state.loaded_at)
+    # a heel strike: a foot lands ahead of the other one (a swinging foot's scuffs land behind)
+    ankle_x = new.xpos[layout()["foot"], 0]
+    strike = touchdown & (ankle_x > ankle_x[::-1])
+    cpg = jnp.where((g.contact_reset > 0) & (strike[0] | strike[1]), _touchdown_state(walker, cpg, strike[1]), cpg)
+
+    measuring = t >= SETTLE_S
+    leg = jnp.where(strike[1], 1, 0)
+    lands = strike[0] | strike[1]
+    alternate = lands & (state.last_foot >= 0) & (state.last_foot != leg) & measuring
+    step_sum = state.step_sum + jnp.where(alternate, jnp.abs(ankle_x[leg] - state.last_x), 0.0)
+    steps = state.steps + alternate
+    last_foot = jnp.where(lands, leg, state.last_foot)
+    last_x = jnp.where(lands, ankle_x[leg], state.last_x)
+
+    q = new.qpos[3:].reshape(2, 3)
+    deviation = jnp.concatenate([q[:, 0] - new.qpos[PITCH] - goal.thigh, q[:, 1] - goal.knee])
+    error = state.error + dt / ERROR_TAU_S * (jnp.sqrt(jnp.mean(deviation**2)) - state.error)
+    before_push = measuring & (t < push_start)
+    error_sum = state.error_sum + jnp.where(before_push, error, 0.0)
+    error_n = state.error_n + before_push
+    tolerance = 1.5 * state.error_sum / jnp.maximum(state.error_n, 1) + 0.02
+    exceeds = (t >= push_start + push.duration) & (error > tolerance)
+    last_exceed = jnp.where(exceeds, t, state.last_exceed)
+
+    height = new.xpos[TRUNK_BODY, 2] / (STANDING_HEIGHT_M * walker.body.length)
+    finite = jnp.all(jnp.isfinite(new.qpos)) & jnp.all(jnp.isfinite(new.qvel)) & jnp.all(jnp.isfinite(cpg))
+    fell = (height < FALL_HEIGHT) | (jnp.abs(new.qpos[PITCH]) > FALL_PITCH_RAD) | ~finite
+    done = state.done | fell
+    stop = done & ~state.done
+    moved = WalkState(
+        data=new,
+        cpg=cpg,
+        done=done,
+        fell=state.fell | fell,
+        t_fall=jnp.where(stop, new.time, state.t_fall),
+        x0=state.x0,
+        contact=contact,
+        loaded_at=loaded_at,
+        last_foot=last_foot,
+        last_x=last_x,
+        step_sum=step_sum,
+        steps=steps,
+        push_start=push_start,
+        prev_phase=goal.phase,
+        error=error,
+        error_sum=error_sum,
+        error_n=error_n,
+        last_exceed=last_exceed,
+    )
+    # a lane keeps the state of the step it fell at (the last finite one if it turned non-finite)
+    keep = state.done | ~finite
+    frozen = jax.tree.map(lambda old, now: jnp.where(keep, old, now), state, moved)
+    return eqx.tree_at(lambda s: (s.done, s.fell, s.t_fall), frozen, (done, moved.fell, moved.t_fall))
+
+
+class Trace(NamedTuple):
+    """Saved samples of a rollout (every ``save_every`` steps, after each): time (s), joint
+    positions ``(..., 9)``, CPG state ``(..., 2, n)``, joint torques ``(..., 6)`` (N m), foot loads
+    ``(..., 2)`` (N) and ``done``."""
+
+    t: Array
+    qpos: Array
+    cpg: Array
+    torque: Array
+    load: Array
+    done: Array
+
+
+def _rollout_one(mx: mjx.Model, walker: Walker, n_steps: int, save_every: int | None):
+    mx = vary(mx, walker.body)
+    state = reset(mx, walker)
+
+    def advance(state, _):
+        state = step(mx, walker, state)
+        return state, None
+
+    if save_every is None:
+        state, _ = jax.lax.scan(advance, state, None, length=n_steps)
+        return state, None
+
+    def block(state, _):
+        state, _ = jax.lax.scan(advance, state, None, length=save_every)
+        d = state.data
+        return state, Trace(d.time, d.qpos, state.cpg, d.ctrl, d.sensordata[:2], state.done)
+
+    return jax.lax.scan(block, state, None, length=n_steps // save_every)
+
+
+def rollout(
+    mx: mjx.Model, walker: Walker, n_steps: int, *, save_every: int | None = None, batched: bool | None = None
+) -> tuple[WalkState, Trace | None]:
+    """``n_steps`` steps of one biped or a batch (every leaf of ``walker`` with the same leading
+    axis; ``batched`` defaults to whether ``walker.omega`` has one). Returns the final
+    :class:`WalkState` and, with ``save_every``, a :class:`Trace` of every ``save_every``-th step
+    (time axis after the batch axis)."""
+    if n_steps < 1 or (save_every is not None and (save_every < 1 or n_steps % save_every)):
+        raise ValueError(f"rollout: n_steps={n_steps} must be a positive multiple of save_every={save_every}")
+    batched = jnp.ndim(walker.omega) > 0 if batched is None else batched
+    one = jax.tree_util.Partial(_rollout_one, n_steps=n_steps, save_every=save_every)
+    run = jax.vmap(lambda w: one(mx, w)) if batched else lambda w: one(mx, w)
+    return run(walker)
+
+
+RECOVERY_MARGIN_S = 1.0  # a push is recovered if the error stayed within tolerance this long before the end
+
+
+class Outcome(NamedTuple):
+    """What one rollout did (arrays of the batch shape): ``fell``, ``t_fall`` (s, NaN if it did
+    not), ``duration_s`` (time walked), ``distance_m`` (the trunk's forward travel), ``speed_m_s``
+    (distance over duration), ``step_length_m`` (mean distance between touchdowns of alternate
+    feet after the first ``SETTLE_S``; NaN without steps), ``pushed``, ``recovery_s`` (time from
+    the push's end until the filtered tracking error last exceeded 1.5 times its pre-push mean
+    plus 0.02 rad; NaN if not pushed, fallen, or not back for the last ``RECOVERY_MARGIN_S``) and
+    ``tracking_error_rad`` (the mean filtered RMS error of thighs and knees before the push)."""
+
+    fell: Array
+    t_fall: Array
+    duration_s: Array
+    distance_m: Array
+    speed_m_s: Array
+    step_length_m: Array
+    pushed: Array
+    recovery_s: Array
+    tracking_error_rad: Array
+
+
+def outcome(state: WalkState, walker: Walker) -> Outcome:
+    """The :class:`Outcome` of final rollout states (one or a batch)."""
+    duration = state.data.time  # a fallen lane's clock stopped at its fall
+    distance = state.data.qpos[..., ROOT_X] - state.x0
+    pushed = jnp.isfinite(state.push_start) & (walker.push.force > 0)
+    push_end = state.push_start + walker.push.duration
+    back = pushed & ~state.fell & (state.last_exceed < duration - RECOVERY_MARGIN_S)
+    return Outcome(
+        fell=state.fell,
+        t_fall=jnp.where(state.fell, state.t_fall, jnp.nan),
+        duration_s=duration,
+        distance_m=distance,
+        speed_m_s=distance / jnp.maximum(duration, 1e-9),
+        step_length_m=jnp.where(state.steps > 0, state.step_sum / jnp.maximum(state.steps, 1), jnp.nan),
+        pushed=pushed,
+        recovery_s=jnp.where(back, jnp.maximum(state.last_exceed - push_end, 0.0), jnp.nan),
+        tracking_error_rad=state.error_sum / jnp.maximum(state.error_n, 1),
+    )

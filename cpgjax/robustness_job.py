@@ -1,0 +1,239 @@
+"""The ``cpgjax robustness`` job: fall rates of CPG-driven bipeds under pushes, by push and by oscillator.
+
+``n`` scenarios are drawn from one seed (:func:`cpgjax.biped.robustness.sample`: body, gains,
+stride period, initial errors, and a push over gait phase, magnitude and direction), and each is
+rolled out with three CPGs: the paper's hybrid one and its van der Pol and Rayleigh counterparts
+(:func:`cpgjax.presets.paper_cpg`, basis ``equal_total_damping``), in MJX batches of
+``batch_size`` scenarios times three. Every finished batch is appended to ``DIR/results.csv``
+(one row per rollout: its scenario and its :class:`~cpgjax.biped.walker.Outcome`) and flushed, so
+an interrupted study keeps what it finished; run again with the same settings, it redraws the
+same scenarios and does only the rows missing from the file. ``DIR/config.json`` records the
+settings; a run with other settings into the same folder is refused, naming what differs.
+
+``DIR/summary.json`` holds ``n`` (scenarios per oscillator), ``rollouts``, ``fall_rate`` (all
+rollouts), ``fall_rate_by_oscillator``, the sweeps of fall rate against push magnitude, gait
+phase and direction per oscillator, and recovery times; the figures show the sweeps.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from ._jobs import machine_info, run_job
+from .biped import model, robustness, walker
+from .presets import OSCILLATORS
+
+BASIS = "equal_total_damping"
+FORCE_BINS = 8
+PHASE_BINS = 8
+DIRECTIONS = {"forward": 0.0, "up": math.pi / 2, "backward": math.pi, "down": -math.pi / 2}
+OUTCOMES = ("fell", "t_fall", "duration_s", "distance_m", "speed_m_s", "step_length_m", "recovery_s")
+HEADER = ("index", "oscillator", *robustness.COLUMNS, *OUTCOMES)
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """The finished results (numpy columns of ``results.csv``, sorted by oscillator and index)
+    and the summary."""
+
+    results: dict
+    summary: dict
+
+
+def _config(n, seed, duration_s, contact_reset, randomisation) -> dict:
+    return {
+        "n": n,
+        "seed": seed,
+        "duration_s": duration_s,
+        "contact_reset": contact_reset,
+        "oscillators": list(OSCILLATORS),
+        "basis": BASIS,
+        "randomisation": dataclasses.asdict(randomisation),
+    }
+
+
+def _check_config(out: Path, config: dict) -> None:
+    path = out / "config.json"
+    if path.exists():
+        saved = json.loads(path.read_text())
+        differs = sorted(k for k in set(saved) | set(config) if saved.get(k) != json.loads(json.dumps(config)).get(k))
+        if differs:
+            detail = ", ".join(f"{k}: {saved.get(k)!r} there, {config.get(k)!r} now" for k in differs)
+            raise ValueError(f"robustness: {out} holds a study with other settings ({detail}); use another --out")
+    else:
+        path.write_text(json.dumps(config, indent=2) + "\n")
+
+
+def _read(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _columns(rows: list[dict]) -> dict:
+    columns = {k: np.asarray([r[k] for r in rows]) for k in HEADER}
+    for k in HEADER:
+        if k == "oscillator":
+            continue
+        columns[k] = columns[k].astype(float)
+    columns["index"] = columns["index"].astype(int)
+    columns["fell"] = columns["fell"].astype(bool)
+    return columns
+
+
+def _bases(contact_reset: bool) -> dict:
+    bases = {}
+    for oscillator in OSCILLATORS:
+        base = walker.default_walker(oscillator=oscillator, basis=BASIS)
+        bases[oscillator] = eqx.tree_at(lambda w: w.gains.contact_reset, base, jnp.asarray(float(contact_reset)))
+    return bases
+
+
+def compute(
+    out: str | Path,
+    *,
+    n: int = 512,
+    seed: int = 0,
+    batch_size: int = 256,
+    duration_s: float = 8.0,
+    contact_reset: bool = False,
+    randomisation: robustness.Randomisation | None = None,
+    progress: bool = True,
+) -> Study:
+    """Run (or finish) the study into ``out`` (module docstring) and summarise it."""
+    r = robustness.Randomisation() if randomisation is None else randomisation
+    if n < 1 or batch_size < 1:
+        raise ValueError(f"robustness: n={n} and batch_size={batch_size} must be >= 1")
+    if not duration_s > r.after_s:
+        raise ValueError(f"robustness: duration_s={duration_s} must exceed the push's earliest time {r.after_s} s")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_config(out, _config(n, seed, duration_s, contact_reset, r))
+    path = out / "results.csv"
+    finished = {(int(row["index"]), row["oscillator"]) for row in _read(path)}
+    todo = [i for i in range(n) if any((i, k) not in finished for k in OSCILLATORS)]
+    table = robustness.sample(n, seed, r)
+    bases = _bases(contact_reset)
+    run = _runner(round(duration_s / TIMESTEP_S))
+    size = min(batch_size, n)
+
+    new_file = not path.exists()
+    t0 = time.perf_counter()
+    with path.open("a", newline="") as f, tqdm(total=len(todo), disable=not progress, desc="scenarios") as bar:
+        writer = csv.writer(f)
+        if new_file:
+            writer.writerow(HEADER)
+        for start in range(0, len(todo), size):
+            chunk = todo[start : start + size]
+            rows = np.asarray(chunk + [chunk[-1]] * (size - len(chunk)))  # padded: one compiled shape
+            part = {k: v[rows] for k, v in table.items()}
+            batch = jax.tree.map(
+                lambda *x: jnp.concatenate(x), *[robustness.walkers(bases[k], part, r) for k in OSCILLATORS]
+            )
+            result = {k: np.asarray(v) for k, v in run(batch)._asdict().items()}
+            for j, oscillator in enumerate(OSCILLATORS):
+                for m, index in enumerate(chunk):
+                    if (index, oscillator) in finished:
+                        continue
+                    lane = j * size + m
+                    scenario = [f"{table[c][index]:.9g}" for c in robustness.COLUMNS]
+                    outcome = [f"{result[c][lane]:.9g}" if c != "fell" else int(result[c][lane]) for c in OUTCOMES]
+                    writer.writerow([index, oscillator, *scenario, *outcome])
+            f.flush()
+            os.fsync(f.fileno())
+            bar.update(len(chunk))
+    compute_s = time.perf_counter() - t0
+    rows = [row for row in _read(path) if int(row["index"]) < n]
+    results = _columns(rows)
+    summary = summarise(results, n)
+    summary.update(
+        {
+            "settings": _config(n, seed, duration_s, contact_reset, r),
+            "computed_rollouts_this_run": 3 * len(todo),
+            "compute_s": compute_s,
+            "machine": machine_info(),
+        }
+    )
+    return Study(results=results, summary=summary)
+
+
+TIMESTEP_S = float(model.load_model().opt.timestep)
+
+
+@functools.cache
+def _runner(n_steps: int):
+    """The compiled rollout of ``n_steps`` to outcomes (one per process: a resumed study reuses it)."""
+    mx = model.put_model()
+    return jax.jit(lambda batch: walker.outcome(walker.rollout(mx, batch, n_steps)[0], batch))
+
+
+def _rate(fell: np.ndarray) -> float | None:
+    return float(np.mean(fell)) if fell.size else None
+
+
+def _binned(values: np.ndarray, fell: np.ndarray, edges: np.ndarray) -> list:
+    which = np.clip(np.digitize(values, edges) - 1, 0, len(edges) - 2)
+    return [_rate(fell[which == b]) for b in range(len(edges) - 1)]
+
+
+def sweep_edges(results: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The bin edges of the push-magnitude (N) and gait-phase (rad) sweeps."""
+    force = results["push_force_n"]
+    high = float(np.max(force)) if force.size else 1.0
+    return np.linspace(0.0, max(high, 1e-9), FORCE_BINS + 1), np.linspace(0.0, 2 * math.pi, PHASE_BINS + 1)
+
+
+def _direction_of(angle: np.ndarray) -> np.ndarray:
+    """The nearest of :data:`DIRECTIONS` (index) of push directions (rad)."""
+    centres = np.asarray(list(DIRECTIONS.values()))
+    gap = np.abs(np.angle(np.exp(1j * (angle[:, None] - centres[None, :]))))
+    return np.argmin(gap, axis=1)
+
+
+def summarise(results: dict, n: int) -> dict:
+    """The summary of the finished rows (module docstring)."""
+    force_edges, phase_edges = sweep_edges(results)
+    by = {}
+    for oscillator in OSCILLATORS:
+        mine = results["oscillator"] == oscillator
+        fell = results["fell"][mine]
+        recovery = results["recovery_s"][mine]
+        direction = _direction_of(results["push_direction_rad"][mine])
+        by[oscillator] = {
+            "rollouts": int(mine.sum()),
+            "fall_rate": _rate(fell),
+            "fall_rate_by_force": _binned(results["push_force_n"][mine], fell, force_edges),
+            "fall_rate_by_phase": _binned(results["push_phase_rad"][mine], fell, phase_edges),
+            "fall_rate_by_direction": {d: _rate(fell[direction == i]) for i, d in enumerate(DIRECTIONS)},
+            "recovered_fraction_of_standing": _rate(np.isfinite(recovery[~fell])),
+            "median_recovery_s": float(np.nanmedian(recovery)) if np.isfinite(recovery).any() else None,
+            "median_distance_m": float(np.median(results["distance_m"][mine])) if mine.any() else None,
+        }
+    return {
+        "n": n,
+        "rollouts": int(results["fell"].size),
+        "fall_rate": _rate(results["fell"]),
+        "fall_rate_by_oscillator": {k: v["fall_rate"] for k, v in by.items()},
+        "force_bins_n": force_edges.tolist(),
+        "phase_bins_rad": phase_edges.tolist(),
+        "by_oscillator": by,
+    }
+
+
+def run(out: str | Path = "cpgjax-robustness", **kwargs) -> dict:
+    """Compute (or resume) the study, draw the figures and write ``summary.json``."""
+    return run_job(functools.partial(compute, out), "robustness_figures", out, **kwargs)

@@ -1,0 +1,58 @@
+"""The ``cpgjax walk`` and ``cpgjax robustness`` jobs: outputs, summaries, resuming and bad input."""
+
+import csv
+import json
+
+import pytest
+
+from cpgjax import robustness_job
+from cpgjax.biped.robustness import Randomisation
+from cpgjax.cli import main
+
+pytestmark = pytest.mark.xdist_group("biped")
+
+
+def test_walk_job_writes_the_summary_and_figures(tmp_path, capsys):
+    out = tmp_path / "walk"
+    assert main(["walk", "--out", str(out), "--duration", "3"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("fell", "duration_s", "distance_m", "step_length_m", "speed_m_s"):
+        assert printed[key] == summary[key]
+    assert summary["fell"] is False and summary["duration_s"] == pytest.approx(3.0, abs=0.01)
+    assert 0.5 < summary["speed_m_s"] < 1.5 and 0.3 < summary["step_length_m"] < 0.9
+    assert summary["paper_step_length_m"] == 0.63
+    assert {"stick_diagram.png", "joint_angles.png"} <= set(summary["figures"])
+    with (out / "walk.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 150 and float(rows[-1]["x_m"]) == pytest.approx(summary["distance_m"], abs=0.05)
+
+
+def test_walk_rejects_a_short_duration(capsys):
+    with pytest.raises(SystemExit):
+        main(["walk", "--duration", "1"])
+    assert "duration_s must be > 2.0 s, got 1.0" in capsys.readouterr().err
+
+
+def test_robustness_study_resumes_and_refuses_other_settings(tmp_path):
+    out = tmp_path / "study"
+    settings = {"n": 4, "batch_size": 3, "duration_s": 1.0, "randomisation": Randomisation(after_s=0.3)}
+    first = robustness_job.run(out, progress=False, **settings)
+    assert first["n"] == 4 and first["rollouts"] == 12 and first["computed_rollouts_this_run"] == 12
+    assert set(first["fall_rate_by_oscillator"]) == {"hybrid", "vdp", "rayleigh"}
+    assert 0 <= first["fall_rate"] <= 1
+    assert {"fall_rate_sweeps.png", "fall_rate_map.png"} <= set(first["figures"])
+    lines = (out / "results.csv").read_text().splitlines()
+    assert len(lines) == 13
+    # an interrupted study: the rows of scenario 3 never reached the file
+    kept = [line for line in lines if not line.startswith("3,")]
+    (out / "results.csv").write_text("\n".join(kept) + "\n")
+    again = robustness_job.run(out, progress=False, **settings)
+    assert again["computed_rollouts_this_run"] == 3 and again["rollouts"] == 12
+    resumed = (out / "results.csv").read_text().splitlines()
+    assert resumed[: len(kept)] == kept  # what was saved stays as it was
+    assert sorted(resumed[1:]) == sorted(lines[1:])  # and the redone scenario is the same
+    assert again["fall_rate_by_oscillator"] == first["fall_rate_by_oscillator"]
+    with pytest.raises(ValueError, match="n: 4 there, 5 now"):
+        robustness_job.run(out, progress=False, **dict(settings, n=5))
+    assert (out / "results.csv").read_text().splitlines() == resumed
