@@ -15,6 +15,7 @@ LAST_FIGURE = {
     "02_fitting_to_gait_data.ipynb": "gait_modulation.png",
     "03_limit_cycles_and_recovery.ipynb": "isochrons.png",
     "04_phase_estimation.ipynb": "time_scaling.png",
+    "05_mjx_biped_robustness.ipynb": "search_history.png",
 }
 
 

@@ -158,17 +158,17 @@ def skeleton(mx: mjx.Model, qpos: ArrayLike) -> dict[str, Array]:
     """The stick figure of joint positions ``qpos`` ``(T, 9)``: (x, z) points in metres, ``(T, 2)``
     each, named as :class:`cpgjax.biped.kinematics.BipedPose` (``hip``, ``knee_a``, ``ankle_a``,
     ``toe_a``, ...) plus ``trunk`` (the top of the trunk)."""
-    model = load_model()
+    ids = layout()
     base = make_data(mx)
     top = np.asarray([0.0, 0.0, ANTHROPOMETRY["trunk"]["length"]])
 
     def frame(q):
         d = kinematics(mx, base.replace(qpos=q))
         points = {"hip": d.xpos[TRUNK_BODY], "trunk": d.xpos[TRUNK_BODY] + d.xmat[TRUNK_BODY] @ top}
-        for leg in "ab":
-            points[f"knee_{leg}"] = d.xpos[model.body(f"shank_{leg}").id]
-            points[f"ankle_{leg}"] = d.xpos[model.body(f"foot_{leg}").id]
-            points[f"toe_{leg}"] = d.geom_xpos[model.geom(f"toe_{leg}").id]
+        for i, leg in enumerate("ab"):
+            points[f"knee_{leg}"] = d.xpos[ids["shank"][i]]
+            points[f"ankle_{leg}"] = d.xpos[ids["foot"][i]]
+            points[f"toe_{leg}"] = d.geom_xpos[ids["sole"][2 + i]]
         return {k: v[..., ::2] for k, v in points.items()}
 
-    return jax.vmap(frame)(jnp.asarray(qpos))
+    return jax.jit(jax.vmap(frame))(jnp.asarray(qpos))

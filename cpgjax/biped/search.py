@@ -32,7 +32,7 @@ from .robustness import Randomisation, sample
 from .robustness import walkers as scenario_walkers
 from .walker import Gains, Outcome, Walker, default_walker, outcome, rollout
 
-__all__ = ["SPACE", "SearchResult", "score", "search", "with_parameters"]
+__all__ = ["SPACE", "SearchResult", "cpg_speed", "score", "search", "with_parameters"]
 
 #: the searched parameters and their ranges: the stride period (s), the initial speed (m/s) and
 #: Gains fields

@@ -72,7 +72,8 @@ FALL_HEIGHT = 0.5  # a fall: the hip below this fraction of the standing height 
 FALL_PITCH_RAD = 0.8  # ... or the trunk leaning more than this
 CONTACT_N = 25.0  # a foot is on the ground above this touch load (5 % of body weight)
 AIRBORNE_S = 0.1  # a touchdown ends at least this long in the air
-ERROR_TAU_S = 0.25  # time constant of the filtered tracking error (recovery after a push)
+ERROR_TAU_S = 0.5  # time constant of the filtered tracking error (recovery after a push)
+RECOVERY_FACTOR, RECOVERY_MARGIN_RAD = 1.2, 0.01  # back on the cycle: within 1.2 x pre-push error + 0.01 rad
 HIP = 1  # the hip oscillator theta9 in the paper's CPG order (theta3, theta9, theta12)
 
 
@@ -111,7 +112,7 @@ class Push(eqx.Module):
     force: Array = _array(0.0)
     direction: Array = _array(0.0)
     duration: Array = _array(0.1)
-    after: Array = _array(5.0)
+    after: Array = _array(4.0)
 
 
 class Walker(eqx.Module):
@@ -356,7 +357,7 @@ def step(mx: mjx.Model, walker: Walker, state: WalkState) -> WalkState:
     before_push = measuring & (t < push_start)
     error_sum = state.error_sum + jnp.where(before_push, error, 0.0)
     error_n = state.error_n + before_push
-    tolerance = 1.5 * state.error_sum / jnp.maximum(state.error_n, 1) + 0.02
+    tolerance = RECOVERY_FACTOR * state.error_sum / jnp.maximum(state.error_n, 1) + RECOVERY_MARGIN_RAD
     exceeds = (t >= push_start + push.duration) & (error > tolerance)
     last_exceed = jnp.where(exceeds, t, state.last_exceed)
 
@@ -445,11 +446,12 @@ RECOVERY_MARGIN_S = 1.0  # a push is recovered if the error stayed within tolera
 class Outcome(NamedTuple):
     """What one rollout did (arrays of the batch shape): ``fell``, ``t_fall`` (s, NaN if it did
     not), ``duration_s`` (time walked), ``distance_m`` (the trunk's forward travel), ``speed_m_s``
-    (distance over duration), ``step_length_m`` (mean distance between touchdowns of alternate
+    (distance over duration), ``step_length_m`` (mean distance between heel strikes of alternate
     feet after the first ``SETTLE_S``; NaN without steps), ``pushed``, ``recovery_s`` (time from
-    the push's end until the filtered tracking error last exceeded 1.5 times its pre-push mean
-    plus 0.02 rad; NaN if not pushed, fallen, or not back for the last ``RECOVERY_MARGIN_S``) and
-    ``tracking_error_rad`` (the mean filtered RMS error of thighs and knees before the push)."""
+    the push's end until the filtered tracking error last exceeded ``RECOVERY_FACTOR`` times its
+    pre-push mean plus ``RECOVERY_MARGIN_RAD``; NaN if not pushed, fallen, or not back for the
+    last ``RECOVERY_MARGIN_S``) and ``tracking_error_rad`` (the mean filtered RMS error of thighs
+    and knees before the push)."""
 
     fell: Array
     t_fall: Array

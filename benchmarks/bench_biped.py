@@ -1,0 +1,271 @@
+#!/usr/bin/env python
+"""Benchmark: CPG-driven MJX bipeds in batch against C MuJoCo's multi-threaded ``mujoco.rollout``.
+
+For each batch size B of ``--batch-list``, ``--steps`` steps (5 ms each) of B bipeds are timed
+(first call and best of ``--repeats`` warm calls, each ended by ``block_until_ready``) three ways,
+all in this process and on the default JAX device:
+
+* **full**: :func:`cpgjax.biped.walker.rollout`, the CPG (RK4, :func:`cpgjax.network_step`), the
+  PD controller with trunk stabilisation, fall detection and the running measurements, and
+  ``mjx.step``, in one ``lax.scan``; each lane with its own body and gains (a robustness batch of
+  :mod:`cpgjax.biped.robustness`, pushes included);
+* **bare**: ``mjx.step`` alone on the same batch of models, with constant torques, in a scan;
+* **cpg**: the CPG step alone over the batch in a scan; its share of the full step's time is
+  ``cpg / full``, and the controller's (CPG included) is ``(full - bare) / full``. (Bare and CPG
+  are timed at the ``--breakdown`` batch sizes, by default the largest: each costs a compile.)
+
+Baseline: C MuJoCo's ``mujoco.rollout`` with one thread per CPU core (``--threads``, default all),
+open loop (it takes no controller): ``--rollout-batch`` copies of the nominal biped's initial
+state replaying the torques of the nominal MJX rollout, the same steps. It is timed the same
+way; biped-steps/s = batch x steps / time. Its single-thread rate is reported too. A check of
+agreement: the first ``--agree-steps`` steps of the nominal rollout replayed in C MuJoCo from the
+same state stay within a few millimetres of MJX's (the same model in two engines, float32 against
+float64). Targets (reported, never asserted): >= 6e6 biped-steps/s at B = 32768 on one GPU,
+>= 10x the all-core ``mujoco.rollout`` rate, the CPG under 5 % of the step.
+
+    python benchmarks/bench_biped.py --help
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import jax  # noqa: E402
+from bench_preset import environment, environment_line, fmt, load_average, time_calls, write_json  # noqa: E402
+
+jax.config.update("jax_enable_x64", False)  # bench_preset turns x64 on for its own reference
+
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import mujoco.rollout  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cpgjax import network_step  # noqa: E402
+from cpgjax.biped import model, robustness, walker  # noqa: E402
+
+STEPS_TARGET = 6e6  # biped-steps/s on one GPU ...
+STEPS_TARGET_B = 32768  # ... at this batch
+RATIO_TARGET = 10.0  # x the all-core mujoco.rollout rate
+CPG_SHARE_TARGET = 0.05
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    gpu = jax.devices()[0].platform == "gpu"
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    default_batches = "1,16,256,4096,16384,32768" if gpu else "1,16,128"
+    parser.add_argument("--batch-list", default=default_batches, help="comma-separated batch sizes")
+    parser.add_argument("--steps", type=int, default=1000 if gpu else 200, help="steps per rollout (5 ms each)")
+    parser.add_argument("--repeats", type=int, default=3, help="warm calls per measurement (best is kept)")
+    parser.add_argument("--threads", type=int, default=os.cpu_count(), help="mujoco.rollout threads")
+    parser.add_argument("--rollout-batch", type=int, default=4096 if gpu else 256, help="mujoco.rollout batch")
+    parser.add_argument("--agree-steps", type=int, default=40, help="steps of the MJX / C MuJoCo agreement check")
+    parser.add_argument(
+        "--breakdown", help="batch sizes also timed bare and CPG-only (comma-separated; default: the largest)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the robustness batch")
+    parser.add_argument("--json", help="write all figures to this JSON file")
+    args = parser.parse_args(argv)
+    args.batch_list = [int(b) for b in args.batch_list.split(",")]
+    args.breakdown = [int(b) for b in args.breakdown.split(",")] if args.breakdown else [max(args.batch_list)]
+    if min(args.batch_list) < 1 or args.steps < 1 or args.repeats < 1 or args.threads < 1:
+        parser.error("batch sizes, --steps, --repeats and --threads must be >= 1")
+    return args
+
+
+def timed_paths(mx, batch: walker.Walker, n_steps: int, repeats: int, breakdown: bool) -> dict:
+    """Full timings of one batch, and with ``breakdown`` its bare and CPG-only timings."""
+    full = jax.jit(lambda w: walker.outcome(walker.rollout(mx, w, n_steps)[0], w).fell)
+    fell, t_full = time_calls(lambda: full(batch), repeats)
+    if not breakdown:
+        return {"full": t_full, "fell": np.asarray(fell)}
+
+    def bare_one(w):
+        m = model.vary(mx, w.body)
+        data = model.forward(m, model.make_data(m))
+        torque = jnp.zeros(6).at[1].set(1.0)
+
+        def advance(d, _):
+            return model.step(m, d.replace(ctrl=torque)), None
+
+        return jax.lax.scan(advance, data, None, length=n_steps)[0].qpos
+
+    bare = jax.jit(jax.vmap(bare_one))
+    _, t_bare = time_calls(lambda: bare(batch), repeats)
+
+    def cpg_one(w):
+        dt = mx.opt.timestep
+
+        def advance(carry, _):
+            t, y = carry
+            return (t + dt, network_step(w.cpg, t, y, dt)), None
+
+        return jax.lax.scan(advance, (jnp.zeros(()), w.cpg_state), None, length=n_steps)[0][1]
+
+    cpg = jax.jit(jax.vmap(cpg_one))
+    _, t_cpg = time_calls(lambda: cpg(batch), repeats)
+    return {"full": t_full, "bare": t_bare, "cpg": t_cpg, "fell": np.asarray(fell)}
+
+
+def nominal_replay(mx, n_steps: int):
+    """The nominal biped's initial state (C MuJoCo's full physics state) and its MJX torques and
+    joint positions over ``n_steps`` steps."""
+    base = walker.default_walker()
+    state = walker.reset(model.vary(mx, base.body), base)
+    _, trace = jax.jit(lambda w: walker.rollout(mx, w, n_steps, save_every=1))(base)
+    m = model.load_model()
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(state.data.qpos, np.float64)
+    d.qvel[:] = np.asarray(state.data.qvel, np.float64)
+    mujoco.mj_forward(m, d)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    initial = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, initial, spec)
+    return m, initial, np.asarray(trace.torque, np.float64), np.asarray(trace.qpos, np.float64)
+
+
+def time_rollout(m, initial: np.ndarray, torque: np.ndarray, batch: int, threads: int, repeats: int) -> dict:
+    """``mujoco.rollout`` of ``batch`` copies, open loop, with ``threads`` threads."""
+    datas = [mujoco.MjData(m) for _ in range(threads)]
+    states = np.tile(initial, (batch, 1))
+    controls = np.tile(torque[None], (batch, 1, 1))
+
+    def call():
+        return mujoco.rollout.rollout(m, datas, states, controls)
+
+    times = []
+    for _ in range(repeats + 1):  # the first call warms the thread pool
+        start = time.perf_counter()
+        state, _ = call()
+        times.append(time.perf_counter() - start)
+    steps = batch * torque.shape[0]
+    return {
+        "threads": threads,
+        "batch": batch,
+        "first_s": times[0],
+        "warm_s": min(times[1:]),
+        "steps_per_s": steps / min(times[1:]),
+        "final_state": state[:, -1],
+    }
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    env = environment(steps=args.steps, threads=args.threads)
+    print(environment_line(env))
+    mx = model.put_model()
+    dt = float(mx.opt.timestep)
+    print(
+        f"MJX planar biped: nq={mx.nq}, 4 sole-floor contacts, {args.steps} steps of {dt * 1e3:g} ms"
+        f" ({args.steps * dt:g} s); robustness batches (seed {args.seed}): bodies, gains, periods, pushes"
+    )
+
+    m, initial, torque, mjx_qpos = nominal_replay(mx, args.steps)
+    steps_agree = min(args.agree_steps, args.steps)
+    replay, _ = mujoco.rollout.rollout(m, [mujoco.MjData(m)], initial[None], torque[None, :steps_agree])
+    qpos_c = replay[0, :, 1 : 1 + m.nq]
+    agree = float(np.max(np.abs(qpos_c[:, :3] - mjx_qpos[:steps_agree, :3])))
+    print(f"agreement: C MuJoCo replaying MJX's torques, {steps_agree} steps: max |root x, z, pitch| diff {agree:.3g}")
+
+    rollout_all = time_rollout(m, initial, torque, args.rollout_batch, args.threads, args.repeats)
+    rollout_one = time_rollout(m, initial, torque, max(args.rollout_batch // args.threads, 16), 1, args.repeats)
+    print(
+        f"mujoco.rollout ({mujoco.__version__}), open loop: {args.threads} threads, batch {args.rollout_batch}:"
+        f" {fmt(rollout_all['steps_per_s'])} biped-steps/s; 1 thread: {fmt(rollout_one['steps_per_s'])}"
+    )
+
+    header = (
+        f"{'B':>7} {'first s':>8} {'warm s':>8} {'steps/s':>10} {'bare steps/s':>12} {'ctrl share':>10}"
+        f" {'cpg share':>9} {'x rollout':>9} {'falls':>6}"
+    )
+    print()
+    print(header)
+    print("-" * len(header))
+    rows = []
+    base = walker.default_walker()
+    for b in args.batch_list:
+        batch = robustness.walkers(base, robustness.sample(b, seed=args.seed))
+        t = timed_paths(mx, batch, args.steps, args.repeats, b in args.breakdown)
+        full_s = t["full"]["warm_s"]
+        bare_s, cpg_s = (t["bare"]["warm_s"], t["cpg"]["warm_s"]) if "bare" in t else (np.nan, np.nan)
+        steps = b * args.steps
+        row = {
+            "B": b,
+            "first_s": t["full"]["first_s"],
+            "warm_s": full_s,
+            "compile_s": t["full"]["compile_s"],
+            "steps_per_s": steps / full_s,
+            "bare_steps_per_s": steps / bare_s if "bare" in t else None,
+            "cpg_alone_s": cpg_s if "bare" in t else None,
+            "controller_share": (full_s - bare_s) / full_s if "bare" in t else None,
+            "cpg_share": cpg_s / full_s if "bare" in t else None,
+            "ratio_vs_rollout": steps / full_s / rollout_all["steps_per_s"],
+            "fall_fraction": float(np.mean(t["fell"])),
+        }
+        rows.append(row)
+        print(
+            f"{b:>7} {row['first_s']:>8.3g} {full_s:>8.3g} {fmt(row['steps_per_s']):>10}"
+            f" {fmt(steps / bare_s):>12} {(full_s - bare_s) / full_s:>10.1%} {cpg_s / full_s:>9.2%}"
+            f" {fmt(row['ratio_vs_rollout']):>9}"
+            f" {row['fall_fraction']:>6.2f}"
+        )
+
+    print()
+    on = env["platform"]
+    big = [r for r in rows if r["B"] == STEPS_TARGET_B]
+    targets = []
+    if on == "gpu" and big:
+        r = big[0]
+        targets += [
+            {
+                "target": f"biped-steps/s >= {STEPS_TARGET:g} at B = {STEPS_TARGET_B}",
+                "verdict": "MET" if r["steps_per_s"] >= STEPS_TARGET else "MISSED",
+                "value": f"{r['steps_per_s']:.3g}",
+            },
+            {
+                "target": f">= {RATIO_TARGET:g}x the all-core mujoco.rollout",
+                "verdict": "MET" if r["ratio_vs_rollout"] >= RATIO_TARGET else "MISSED",
+                "value": f"{r['ratio_vs_rollout']:.3g}x",
+            },
+            {
+                "target": f"CPG share < {CPG_SHARE_TARGET:.0%}",
+                "verdict": "MET" if r["cpg_share"] < CPG_SHARE_TARGET else "MISSED",
+                "value": f"{r['cpg_share']:.2%}",
+            },
+        ]
+    else:
+        targets.append(
+            {
+                "target": f"GPU targets at B = {STEPS_TARGET_B}",
+                "verdict": "NOT CHECKED",
+                "value": f"platform {on}, batches {args.batch_list}",
+            }
+        )
+    for t in targets:
+        print(f"target: {t['target']}: {t['verdict']} ({t['value']})")
+    env["loadavg_at_end"] = load_average()
+    print(f"load average at the end: {env['loadavg_at_end']}")
+    if args.json:
+        write_json(
+            args.json,
+            {
+                "environment": env,
+                "settings": {k: v for k, v in vars(args).items() if k != "json"} | {"timestep_s": dt},
+                "agreement_max_abs": agree,
+                "rollout_all_cores": {k: v for k, v in rollout_all.items() if k != "final_state"},
+                "rollout_one_thread": {k: v for k, v in rollout_one.items() if k != "final_state"},
+                "mjx": rows,
+                "targets": targets,
+            },
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
