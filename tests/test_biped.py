@@ -19,12 +19,12 @@ STEPS = 240  # 1.2 s at the 5 ms step
 PUSH_AFTER_S = 0.2
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def mx():
     return model.put_model()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")  # session: xdist may run other files between these tests
 def lanes(mx):
     """Five lanes of one batch: nominal; pushed forward; a non-finite initial state; another body;
     no trunk control and no initial speed (it falls)."""
