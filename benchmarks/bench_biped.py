@@ -20,7 +20,9 @@ state replaying the torques of the nominal MJX rollout, the same steps. It is ti
 way; biped-steps/s = batch x steps / time. Its single-thread rate is reported too. A check of
 agreement: the first ``--agree-steps`` steps of the nominal rollout replayed in C MuJoCo from the
 same state stay within a few millimetres of MJX's (the same model in two engines, float32 against
-float64). Targets (reported, never asserted): >= 6e6 biped-steps/s at B = 32768 on one GPU,
+float64). ``--ablation B`` also times bare ``mjx.step`` at batch B for the model's settings
+against the alternatives they were chosen over (:data:`VARIANTS`). Targets (reported, never
+asserted): >= 6e6 biped-steps/s at B = 32768 on one GPU,
 >= 10x the all-core ``mujoco.rollout`` rate, the CPG under 5 % of the step.
 
     python benchmarks/bench_biped.py --help
@@ -70,6 +72,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--breakdown", help="batch sizes also timed bare and CPG-only (comma-separated; default: the largest)"
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the robustness batch")
+    parser.add_argument(
+        "--ablation",
+        type=int,
+        default=0,
+        metavar="B",
+        help="also time the model's MJX settings against others at batch B",
+    )
     parser.add_argument("--json", help="write all figures to this JSON file")
     args = parser.parse_args(argv)
     args.batch_list = [int(b) for b in args.batch_list.split(",")]
@@ -111,6 +120,55 @@ def timed_paths(mx, batch: walker.Walker, n_steps: int, repeats: int, breakdown:
     cpg = jax.jit(jax.vmap(cpg_one))
     _, t_cpg = time_calls(lambda: cpg(batch), repeats)
     return {"full": t_full, "bare": t_bare, "cpg": t_cpg, "fell": np.asarray(fell)}
+
+
+#: the model's MJX settings against the alternatives they were chosen over (``--ablation``)
+VARIANTS = {
+    "shipped (Newton 2 / 6 iterations, pyramidal, 4 sole spheres)": {},
+    "MuJoCo's default iterations (100 / 50)": {"iterations": 100, "ls_iterations": 50},
+    "elliptic cones": {"cone": mujoco.mjtCone.mjCONE_ELLIPTIC},
+    "CG solver (2 / 6 iterations)": {"solver": mujoco.mjtSolver.mjSOL_CG},
+    "every capsule collides with the floor": {"capsules_collide": True},
+}
+
+
+def ablation_model(change: dict) -> mujoco.MjModel:
+    """The shipped C model with one change of :data:`VARIANTS`."""
+    m = model.load_model()
+    for key, value in change.items():
+        if key == "capsules_collide":
+            capsules = m.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE
+            m.geom_contype[capsules] = 1
+        else:
+            setattr(m.opt, key, value)
+    return m
+
+
+def _time_bare(m: mujoco.MjModel, batch: int, n_steps: int, repeats: int) -> tuple[dict, int]:
+    """Bare ``mjx.step`` (constant torques) on ``batch`` copies of ``m`` from the nominal initial
+    state; the timings and the number of contact slots."""
+    mx = model.put_model(m)
+    state = walker.reset(mx, walker.default_walker())
+    data = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + jnp.shape(x)), state.data)
+    torque = jnp.zeros(6).at[1].set(1.0)
+
+    def advance(d, _):
+        return jax.vmap(lambda one: model.step(mx, one.replace(ctrl=torque)))(d), None
+
+    run = jax.jit(lambda d: jax.lax.scan(advance, d, None, length=n_steps)[0].qpos)
+    _, t = time_calls(lambda: run(data), repeats)
+    return t, int(model.make_data(mx)._impl.contact.dist.shape[0])
+
+
+def time_ablation(batch: int, n_steps: int, repeats: int) -> list[dict]:
+    """:func:`_time_bare` for each of :data:`VARIANTS`."""
+    rows = []
+    for name, change in VARIANTS.items():
+        t, contacts = _time_bare(ablation_model(change), batch, n_steps, repeats)
+        rows.append({"variant": name, "contacts": contacts, **t, "steps_per_s": batch * n_steps / t["warm_s"]})
+        rate, compile_s = fmt(rows[-1]["steps_per_s"]), t["compile_s"]
+        print(f"  {name}: {contacts} contact slots, {rate} steps/s (compile {compile_s:.3g} s)")
+    return rows
 
 
 def nominal_replay(mx, n_steps: int):
@@ -216,6 +274,11 @@ def main(argv=None) -> int:
             f" {row['fall_fraction']:>6.2f}"
         )
 
+    ablation = None
+    if args.ablation:
+        print(f"\nablation: bare mjx.step, batch {args.ablation}, {args.steps} steps")
+        ablation = time_ablation(args.ablation, args.steps, args.repeats)
+
     print()
     on = env["platform"]
     big = [r for r in rows if r["B"] == STEPS_TARGET_B]
@@ -261,6 +324,7 @@ def main(argv=None) -> int:
                 "rollout_all_cores": {k: v for k, v in rollout_all.items() if k != "final_state"},
                 "rollout_one_thread": {k: v for k, v in rollout_one.items() if k != "final_state"},
                 "mjx": rows,
+                "ablation": ablation,
                 "targets": targets,
             },
         )

@@ -8,14 +8,19 @@ hip (thigh flexion relative to the trunk), knee (flexion) and ankle (dorsiflexio
 Only the heel and toe spheres of the feet collide, with the floor; a touch sensor per foot reads
 the normal load (N).
 
-Settings chosen for MJX speed (``benchmarks/bench_biped.py`` measures them):
+Settings chosen for MJX speed (``benchmarks/bench_biped.py --ablation`` measures them; on one
+H100 at a batch of 32768 the bare step runs 1.27e7 steps/s):
 
 * 4 sphere-plane contacts (heel and toe of each foot), selected by contype/conaffinity rather than
   meshes or capsule feet: sphere-plane is MJX's cheapest collision and one contact per geom
-  (a capsule against the plane gives two);
+  (a capsule against the plane gives two); letting every capsule touch the floor (14 contact
+  slots) runs at 0.67x;
 * pyramidal friction cones, condim 3 (planar walking needs no torsional or rolling friction);
+  elliptic cones run at 0.83x;
 * the Newton solver with 2 iterations and 6 line-search iterations: with 4 contacts and 6 joint
-  limits it converges in one or two, and MJX runs every iteration of every lane;
+  limits it converges in one or two, and MJX runs every lane until the slowest converges;
+  MuJoCo's defaults (100 / 50) run at 0.41x (CG at 2 / 6 would run at 1.31x, but the gains
+  were searched with Newton);
 * a 5 ms timestep (200 Hz, a real biped's control rate), semi-implicit Euler; joint armature
   0.02 kg m^2 keeps the explicit PD torques of the light feet stable at that step.
 """
