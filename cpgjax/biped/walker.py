@@ -269,8 +269,9 @@ SETTLE_S = 2.0  # measurements of steps and of the nominal tracking error start 
 
 def reset(mx: mjx.Model, walker: Walker) -> WalkState:
     """The initial state of one biped: its joints at the CPG's initial targets, the trunk at the
-    lean angle and the initial speed, the lowest sole on the floor, plus the initial errors."""
-    mx = vary(mx, walker.body)
+    lean angle and the initial speed, the lowest sole on the floor, plus the initial errors.
+    ``mx`` is already varied to the walker's body (:func:`~cpgjax.biped.model.vary`), as for
+    :func:`step`."""
     goal = targets(walker, walker.cpg_state)
     legs = jnp.stack([goal.thigh + walker.gains.lean, goal.knee, goal.ankle], axis=1).reshape(6)
     qpos = jnp.concatenate([jnp.asarray([0.0, 0.0, 1.0]) * walker.gains.lean, legs]) + walker.qpos_error
@@ -312,7 +313,7 @@ def _wrap(angle: Array) -> Array:
 def _touchdown_state(walker: Walker, cpg: Array, leg_b: Array) -> Array:
     """The CPG state of a heel strike (the phase reset): the hip at its design extreme at rest
     (+A9 at leg b's, -A9 at leg a's), the knees and all rates unchanged."""
-    amplitude = jnp.abs(jnp.max(walker.cpg_state[0, HIP]))
+    amplitude = jnp.abs(walker.cpg_state[0, HIP])
     hip = jnp.where(leg_b, amplitude, -amplitude)
     return cpg.at[0, HIP].set(hip).at[1, HIP].set(0.0)
 
