@@ -68,8 +68,8 @@ def _config(n, seed, duration_s, contact_reset, randomisation) -> dict:
 def _check_config(out: Path, config: dict) -> None:
     path = out / "config.json"
     if path.exists():
-        saved = json.loads(path.read_text())
-        differs = sorted(k for k in set(saved) | set(config) if saved.get(k) != json.loads(json.dumps(config)).get(k))
+        saved, now = json.loads(path.read_text()), json.loads(json.dumps(config))  # tuples as JSON reads them
+        differs = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
         if differs:
             detail = ", ".join(f"{k}: {saved.get(k)!r} there, {config.get(k)!r} now" for k in differs)
             raise ValueError(f"robustness: {out} holds a study with other settings ({detail}); use another --out")

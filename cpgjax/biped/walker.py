@@ -234,23 +234,21 @@ def _torques(walker: Walker, goal: Targets, data: mjx.Data) -> Array:
 class WalkState(eqx.Module):
     """The state of one rollout (a batch: leading axes), with the running measurements.
 
-    ``done`` / ``fell``: the lane stopped (a fall or a non-finite state) / fell; ``t_fall`` (s,
-    inf if not); ``x0``: the trunk's initial position (m); ``contact`` ``(2,)``: feet on the
-    ground; ``loaded_at`` ``(2,)``: when each foot was last on the ground (s); ``last_foot`` (-1
-    none, 0 leg a, 1 leg b) and ``last_x``: the latest heel strike and its ankle position;
-    ``step_sum`` and ``steps``: summed step lengths (m) and their count, between heel strikes of
-    alternate feet after ``SETTLE_S``; ``push_start`` (s, inf until the push),
-    ``error``: the filtered tracking error (rad), ``error_sum`` / ``error_n``: its sum before the
-    push, ``last_exceed``: the last time after the push it exceeded its recovery tolerance.
+    ``done``: the lane stopped, at a fall or a non-finite state (also read as ``fell``);
+    ``t_fall`` (s, inf if not); ``x0``: the trunk's initial position (m); ``loaded_at`` ``(2,)``:
+    when each foot was last on the ground (s); ``last_foot`` (-1 none, 0 leg a, 1 leg b) and
+    ``last_x``: the latest heel strike and its ankle position; ``step_sum`` and ``steps``: summed
+    step lengths (m) and their count, between heel strikes of alternate feet after ``SETTLE_S``;
+    ``push_start`` (s, inf until the push), ``error``: the filtered tracking error (rad),
+    ``error_sum`` / ``error_n``: its sum before the push, ``last_exceed``: the last time after
+    the push it exceeded its recovery tolerance.
     """
 
     data: mjx.Data
     cpg: Array
     done: Array
-    fell: Array
     t_fall: Array
     x0: Array
-    contact: Array
     loaded_at: Array
     last_foot: Array
     last_x: Array
@@ -262,6 +260,11 @@ class WalkState(eqx.Module):
     error_sum: Array
     error_n: Array
     last_exceed: Array
+
+    @property
+    def fell(self) -> Array:
+        """The lane fell (or turned non-finite): the same as ``done``."""
+        return self.done
 
 
 SETTLE_S = 2.0  # measurements of steps and of the nominal tracking error start here
@@ -281,17 +284,14 @@ def reset(mx: mjx.Model, walker: Walker) -> WalkState:
     qpos = qpos.at[1].add(-low)
     qvel = jnp.zeros(9).at[ROOT_X].set(walker.speed) + walker.qvel_error
     data = model.forward(mx, data.replace(qpos=qpos, qvel=qvel))
-    false = jnp.asarray(False)
     zero = jnp.asarray(0.0)
     inf = jnp.asarray(jnp.inf)
     return WalkState(
         data=data,
         cpg=walker.cpg_state,
-        done=false,
-        fell=false,
+        done=jnp.asarray(False),
         t_fall=inf,
         x0=qpos[ROOT_X],
-        contact=data.sensordata[:2] > CONTACT_N,
         loaded_at=jnp.zeros(2),
         last_foot=jnp.asarray(-1),
         last_x=zero,
@@ -336,7 +336,7 @@ def step(mx: mjx.Model, walker: Walker, state: WalkState) -> WalkState:
     cpg = network_step(walker.cpg, t, state.cpg, dt)
     contact = new.sensordata[:2] > CONTACT_N
     # a touchdown: a foot loaded after AIRBORNE_S in the air (not the bounces of an impact)
-    touchdown = contact & ~state.contact & (t - state.loaded_at > AIRBORNE_S)
+    touchdown = contact & (data.sensordata[:2] <= CONTACT_N) & (t - state.loaded_at > AIRBORNE_S)
     loaded_at = jnp.where(contact, new.time, state.loaded_at)
     # a heel strike: a foot lands ahead of the other one (a swinging foot's scuffs land behind)
     ankle_x = new.xpos[layout()["foot"], 0]
@@ -371,10 +371,8 @@ def step(mx: mjx.Model, walker: Walker, state: WalkState) -> WalkState:
         data=new,
         cpg=cpg,
         done=done,
-        fell=state.fell | fell,
         t_fall=jnp.where(stop, new.time, state.t_fall),
         x0=state.x0,
-        contact=contact,
         loaded_at=loaded_at,
         last_foot=last_foot,
         last_x=last_x,
@@ -390,7 +388,7 @@ def step(mx: mjx.Model, walker: Walker, state: WalkState) -> WalkState:
     # a lane keeps the state of the step it fell at (the last finite one if it turned non-finite)
     keep = state.done | ~finite
     frozen = jax.tree.map(lambda old, now: jnp.where(keep, old, now), state, moved)
-    return eqx.tree_at(lambda s: (s.done, s.fell, s.t_fall), frozen, (done, moved.fell, moved.t_fall))
+    return eqx.tree_at(lambda s: (s.done, s.t_fall), frozen, (done, moved.t_fall))
 
 
 class Trace(NamedTuple):
