@@ -1,6 +1,6 @@
 """The ``cpgjax walk`` job: the nominal CPG-driven gait of the MJX biped.
 
-Rolls out :func:`cpgjax.biped.walker.default_walker` (the paper's CPG in radians at a 1.325 s
+Rolls out :func:`cpgjax.biped.walker.default_walker` (the paper's CPG in radians at a 1.375 s
 stride, the searched gains) for ``duration_s`` seconds of simulated time, or first runs the
 cross-entropy search (:mod:`cpgjax.biped.search`) and walks its mean. Writes ``DIR/walk.csv``
 (time, trunk position and pitch, joint angles, CPG angles, foot loads), a stick diagram like the

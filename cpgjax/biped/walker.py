@@ -87,18 +87,18 @@ class Gains(eqx.Module):
     cycle and the contact feedback switch (0 or 1). The defaults are the final mean of the robust
     cross-entropy search of :mod:`cpgjax.biped.search` (the README gives the call), rounded."""
 
-    hip_kp: Array = _array(456.0)
-    hip_kd: Array = _array(45.0)
-    knee_kp: Array = _array(403.0)
-    knee_kd: Array = _array(15.5)
-    ankle_kp: Array = _array(154.0)
-    ankle_kd: Array = _array(4.5)
-    trunk_kp: Array = _array(881.0)
-    trunk_kd: Array = _array(75.0)
-    lean: Array = _array(0.117)
-    balance_d: Array = _array(0.583)
-    balance_v: Array = _array(0.29)
-    ankle_scale: Array = _array(0.586)
+    hip_kp: Array = _array(414.0)
+    hip_kd: Array = _array(47.0)
+    knee_kp: Array = _array(338.0)
+    knee_kd: Array = _array(14.1)
+    ankle_kp: Array = _array(144.0)
+    ankle_kd: Array = _array(5.9)
+    trunk_kp: Array = _array(854.0)
+    trunk_kd: Array = _array(92.0)
+    lean: Array = _array(0.137)
+    balance_d: Array = _array(0.331)
+    balance_v: Array = _array(0.311)
+    ankle_scale: Array = _array(0.624)
     contact_reset: Array = _array(0.0)
 
 
@@ -131,7 +131,7 @@ class Walker(eqx.Module):
     gains: Gains = eqx.field(default_factory=Gains)
     body: BodyVariation = eqx.field(default_factory=BodyVariation)
     push: Push = eqx.field(default_factory=Push)
-    speed: Array = _array(1.26)
+    speed: Array = _array(1.27)
     qpos_error: Array = _array((0.0,) * 9)
     qvel_error: Array = _array((0.0,) * 9)
 
@@ -142,7 +142,7 @@ class Walker(eqx.Module):
 
 
 def default_walker(
-    period_s: float = 1.325, *, oscillator: str = "hybrid", basis: str = "same_eps", harmonics: int = 6
+    period_s: float = 1.375, *, oscillator: str = "hybrid", basis: str = "same_eps", harmonics: int = 6
 ) -> Walker:
     """The paper's CPG (Tables 1-2, radians; or its van der Pol or Rayleigh counterpart, see
     :func:`cpgjax.presets.paper_cpg`) at a stride period of ``period_s`` seconds, with the default
