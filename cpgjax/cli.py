@@ -5,16 +5,60 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
+
+
+def _batch_options() -> argparse.ArgumentParser:
+    """The options of the batch jobs (fit, recovery, robustness): devices and multi-host runs."""
+    batch = argparse.ArgumentParser(add_help=False)
+    group = batch.add_argument_group("devices")
+    group.add_argument("--devices", type=int, help="split batches over the first N devices (default: all of them)")
+    group.add_argument(
+        "--distributed",
+        action="store_true",
+        help="join a multi-host run (jax.distributed.initialize), every host running this same command",
+    )
+    group.add_argument("--coordinator", help="with --distributed: host:port of process 0 (default: from the scheduler)")
+    group.add_argument("--num-processes", type=int, help="with --distributed: the number of processes")
+    group.add_argument("--process-id", type=int, help="with --distributed: this process's index, 0 first")
+    return batch
+
+
+def _mesh(args: argparse.Namespace, parser: argparse.ArgumentParser):
+    """Join the multi-host run if asked; the mesh of the chosen devices (None for one device).
+    Processes other than 0 write their copy of the outputs to a temporary folder."""
+    launch = (args.coordinator, args.num_processes, args.process_id)
+    if args.distributed:
+        if args.devices is not None:
+            parser.error("--devices splits a one-host run; a --distributed run uses every device of every host")
+        from .sharding import initialize
+
+        initialize(*launch)
+    elif any(x is not None for x in launch):
+        parser.error("--coordinator, --num-processes and --process-id need --distributed")
+    import jax
+
+    from .sharding import batch_mesh
+
+    count = len(jax.devices()) if args.devices is None else args.devices
+    if not 1 <= count <= len(jax.devices()):
+        parser.error(f"--devices must be in 1..{len(jax.devices())} (this machine's devices), got {count}")
+    if jax.process_index() > 0:
+        args.out = tempfile.mkdtemp(prefix=f"cpgjax-process{jax.process_index()}-")
+    return None if count == 1 else batch_mesh(count)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cpgjax", description="Central pattern generators in JAX.")
     sub = parser.add_subparsers(dest="command", required=True)
+    batch = _batch_options()
     rep = sub.add_parser("reproduce", help="reproduce the results of Pina Filho & Dutra (figures + summary.json)")
     rep.add_argument("--out", default="cpgjax-out", help="output folder (default: %(default)s)")
     rep.add_argument("--omega", type=float, default=1.0, help="gait frequency in rad/s (default: %(default)s)")
     rec = sub.add_parser(
-        "recovery", help="limit cycles, Floquet multipliers and recovery: hybrid vs van der Pol vs Rayleigh"
+        "recovery",
+        parents=[batch],
+        help="limit cycles, Floquet multipliers and recovery: hybrid vs van der Pol vs Rayleigh",
     )
     rec.add_argument("--out", default="cpgjax-recovery", help="output folder (default: %(default)s)")
     rec.add_argument("--ensemble", type=int, default=512, help="perturbations per system (default: %(default)s)")
@@ -22,7 +66,9 @@ def main(argv: list[str] | None = None) -> int:
         "--periods", type=int, default=60, help="periods simulated per perturbation (default: %(default)s)"
     )
     rec.add_argument("--seed", type=int, default=0, help="seed of the perturbation ensemble (default: %(default)s)")
-    fit = sub.add_parser("fit", help="fit CPG networks to gait data (without --data: the built-in normative gait)")
+    fit = sub.add_parser(
+        "fit", parents=[batch], help="fit CPG networks to gait data (without --data: the built-in normative gait)"
+    )
     fit.add_argument("--data", help="a file or folder of gait data (default: built-in Winter curves)")
     fit.add_argument("--format", choices=("winter", "fukuchi", "csv"), help="format of --data")
     fit.add_argument("--joints", help="comma-separated joints to fit, e.g. hip,knee,ankle (default: all)")
@@ -50,7 +96,9 @@ def main(argv: list[str] | None = None) -> int:
     wk.add_argument(
         "--search", type=int, default=0, metavar="K", help="first search the gains for K iterations (default: none)"
     )
-    rb = sub.add_parser("robustness", help="fall rates of MJX bipeds under pushes: hybrid vs van der Pol vs Rayleigh")
+    rb = sub.add_parser(
+        "robustness", parents=[batch], help="fall rates of MJX bipeds under pushes: hybrid vs van der Pol vs Rayleigh"
+    )
     rb.add_argument("--n", type=int, default=512, help="scenarios, each run with 3 CPGs (default: %(default)s)")
     rb.add_argument(
         "--out", default="cpgjax-robustness", help="output folder, resumed if it exists (default: %(default)s)"
@@ -60,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     rb.add_argument("--duration", type=float, default=8.0, help="simulated seconds per rollout (default: %(default)s)")
     rb.add_argument("--contact-reset", action="store_true", help="reset the CPGs' phase at heel strikes")
     args = parser.parse_args(argv)
+    mesh = _mesh(args, parser) if args.command in ("fit", "recovery", "robustness") else None
     if args.command in ("walk", "robustness"):
         try:
             if args.command == "walk":
@@ -79,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                     batch_size=args.batch_size,
                     duration_s=args.duration,
                     contact_reset=args.contact_reset,
+                    mesh=mesh,
                 )
                 keys = ("n", "rollouts", "fall_rate", "fall_rate_by_oscillator", "runtime_s")
         except ValueError as err:
@@ -115,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
                 unit=args.unit,
                 batch_size=args.batch_size,
                 steps=args.steps,
+                mesh=mesh,
             )
         except ValueError as err:
             parser.error(str(err))
@@ -132,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                 parser.error(f"--{key} must be >= 1, got {getattr(args, key)}")
         from .recovery_study import run
 
-        summary = run(args.out, ensemble=args.ensemble, periods=args.periods, seed=args.seed)
+        summary = run(args.out, ensemble=args.ensemble, periods=args.periods, seed=args.seed, mesh=mesh)
         brief = {k: summary[k] for k in ("comparisons", "findings", "runtime_s")}
         brief["cpg"] = {k: v for k, v in summary["cpg"].items() if k != "comparisons"}
     print(json.dumps(brief, indent=2))

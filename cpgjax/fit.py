@@ -44,12 +44,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import Mesh
 from jaxtyping import Array, ArrayLike
 
 from .design import DesignSpec, design
 from .limit_cycle import _states, find_limit_cycle
 from .network import HybridNetwork, SwitchedNetwork
 from .presets import PAPER_NAMES, TABLE_1, paper_cpg_spec
+from .sharding import map_batch
 from .simulate import network_step
 
 __all__ = [
@@ -500,7 +502,7 @@ def _optimizer(config: FitConfig) -> optax.GradientTransformation:
 
 
 @eqx.filter_jit
-def _run_chunk(loss: Callable, u, opt_state, bad, template, problem, config: FitConfig, length: int):
+def _run_chunk(loss: Callable, u, opt_state, bad, template, problem, config: FitConfig, length: int, mesh):
     optimizer = _optimizer(config)
 
     def one(u, opt_state, bad, template, problem):
@@ -519,7 +521,7 @@ def _run_chunk(loss: Callable, u, opt_state, bad, template, problem, config: Fit
         (u, opt_state, bad), losses = jax.lax.scan(step, (u, opt_state, bad), None, length=length)
         return u, opt_state, bad, losses
 
-    return jax.vmap(one)(u, opt_state, bad, template, problem)
+    return map_batch(jax.vmap(one), mesh, u, opt_state, bad, template, problem)
 
 
 def minimise(
@@ -529,6 +531,7 @@ def minimise(
     problems,
     config: FitConfig,
     progress: Callable[[int, int], None] | None = None,
+    mesh: Mesh | None = None,
 ) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
     """The fitting engine's optimiser: Adam (:class:`FitConfig`'s schedule) on every lane of a
     batch at once. ``loss(u, template, problem, config)`` is one lane's scalar loss of the
@@ -540,7 +543,8 @@ def minimise(
     Returns the final ``u``, the loss history ``(B, chunks + 1)`` (start, then the end of each
     chunk), the iterations with a finite loss per lane, and the plateau flag of
     :class:`FitConfig` (the loss fell by less than ``tol`` times itself plus ``abs_tol`` over the
-    last fifth of the chunks).
+    last fifth of the chunks). With ``mesh`` (:func:`cpgjax.sharding.batch_mesh`), the lanes
+    are split over its devices.
     """
     opt_state = jax.vmap(_optimizer(config).init)(u)
     bad = jnp.zeros(jax.tree.leaves(u)[0].shape[0], bool)
@@ -548,7 +552,7 @@ def minimise(
     history = [np.asarray(jax.vmap(lambda u, t, p: loss(u, t, p, config))(u, template, problems))]
     iterations = np.zeros(bad.shape[0], int)  # steps with a finite loss: a failing lane stops early
     for chunk in range(config.chunks):
-        u, opt_state, bad, losses = _run_chunk(loss, u, opt_state, bad, template, problems, config, length)
+        u, opt_state, bad, losses = _run_chunk(loss, u, opt_state, bad, template, problems, config, length, mesh)
         history.append(np.asarray(losses[:, -1]))
         iterations += np.sum(np.isfinite(np.asarray(losses)), axis=1)
         if progress is not None:
@@ -605,7 +609,7 @@ class FitResult:
         return jax.tree.map(lambda x: x[i], self.network)
 
 
-def _cycles(net, y0, period, config: FitConfig):
+def _cycles(net, y0, period, config: FitConfig, mesh: Mesh | None):
     return find_limit_cycle(
         net,
         y0,
@@ -614,6 +618,7 @@ def _cycles(net, y0, period, config: FitConfig):
         settle_periods=config.settle_periods,
         tol=1e-4,  # float32: 1e-5 is out of reach for networks of a dozen oscillators
         throw=False,
+        mesh=mesh,
     )
 
 
@@ -649,8 +654,10 @@ def fit(
     names: Sequence[str] | None = None,
     config: FitConfig = FitConfig(),
     progress: Callable[[int, int], None] | None = None,
+    mesh: Mesh | None = None,
 ) -> FitResult:
-    """Fit each model's network to its target, all lanes at once (``vmap``), on the default device.
+    """Fit each model's network to its target, all lanes at once (``vmap``), on the default device
+    or split over the devices of ``mesh`` (:func:`cpgjax.sharding.batch_mesh`).
 
     ``models``: one :class:`FitModel` per target (from :func:`paper_model` or
     :func:`extended_model` of that target; all of one structure), and ``targets`` the matching
@@ -673,7 +680,7 @@ def fit(
     y0 = jnp.asarray(np.stack([m.y0 for m in models]))
     periods = jnp.asarray([m.period for m in models])
     # the loss is taken after transients: start from the design's own limit cycle
-    start = _cycles(template, y0, periods, config)
+    start = _cycles(template, y0, periods, config, mesh)
     found = np.isfinite(np.asarray(start.period))
     fallback = np.abs(np.asarray(y0)) + 1.0
     scale = np.where(found[:, None, None], np.asarray(start.scale), fallback)
@@ -686,13 +693,14 @@ def fit(
     design_rms, design_cycles = _cycle_errors(start, problems)
     y_start = jnp.where(found[:, None, None], start.state, y0)
     u = jax.vmap(_encode)(template, y_start, jnp.where(found, start.period, periods), problems)
-    u, history, iterations, plateau = minimise(_loss, u, template, problems, config, progress)
+    u, history, iterations, plateau = minimise(_loss, u, template, problems, config, progress, mesh)
     net, y_fit, period = jax.vmap(_decode)(u, template, problems)
-    cycle = _cycles(net, y_fit, period, config)
+    cycle = _cycles(net, y_fit, period, config, mesh)
     rms, cycles = _cycle_errors(cycle, problems)
     cycle_period = np.asarray(cycle.period)
     multiplier = np.abs(np.asarray(cycle.leading_multiplier))
-    fit_mse, _ = jax.vmap(lambda n, y, T, p: _orbit_errors(n, y, T, p, config.samples))(net, y_fit, period, problems)
+    orbit_errors = jax.vmap(lambda n, y, T, p: _orbit_errors(n, y, T, p, config.samples))
+    fit_mse, _ = map_batch(orbit_errors, mesh, net, y_fit, period, problems)
     target_period = np.asarray(periods)
     stable = (
         np.isfinite(cycle_period)

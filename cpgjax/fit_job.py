@@ -22,10 +22,12 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from jax.sharding import Mesh
 
 from . import fit as F
 from ._jobs import machine_info
 from .gait import load_csv, load_fukuchi, load_fukuchi_dir, load_winter, normative_gait, paper_targets
+from .sharding import agree
 
 FORMATS = ("winter", "fukuchi", "csv")
 RESULTS = "results.csv"
@@ -187,15 +189,17 @@ def fit_task(
     config: F.FitConfig,
     batch_size: int,
     progress: bool = True,
+    mesh: Mesh | None = None,
 ) -> None:
     """Fit ``targets`` with the model ``model`` in batches of ``batch_size``, skipping targets
-    already in ``out/results.csv``."""
+    already in ``out/results.csv``; with ``mesh``, each batch is split over its devices."""
     if model not in F.MODELS:
         raise ValueError(f"fit: --model must be one of {tuple(F.MODELS)}, got {model!r}")
     results_path = out / RESULTS
     (out / "fits").mkdir(parents=True, exist_ok=True)
     done = _finished(results_path)
-    todo = [t for t in targets if (model, t.name) not in done]
+    left = agree(np.asarray([(model, t.name) not in done for t in targets]))
+    todo = [t for t, missing in zip(targets, left, strict=True) if missing]
     for start in range(0, len(todo), batch_size):
         batch = todo[start : start + batch_size]
         models, kept, failed = [], [], []
@@ -208,7 +212,7 @@ def fit_task(
                 failed.append(_failed_row(model, t.name, "DESIGN_FAILED", joints or ()))
         if models:
             update, close = _progress(f"{model} {start + 1}-{start + len(batch)} of {len(todo)}", progress)
-            result = F.fit(models, kept, config=config, progress=update)
+            result = F.fit(models, kept, config=config, progress=update, mesh=mesh)
             close()
             flat = _flat_parameters(result.network)
             _save_npz(out / "fits" / f"{model}_{kept[0].name}.npz", result, flat)
@@ -350,8 +354,10 @@ def run(
     batch_size: int = 256,
     steps: int | None = None,
     progress: bool = True,
+    mesh: Mesh | None = None,
 ) -> dict:
-    """The ``cpgjax fit`` job. Without ``data``: :func:`default_tasks` and the gait modulation."""
+    """The ``cpgjax fit`` job. Without ``data``: :func:`default_tasks` and the gait modulation.
+    With ``mesh`` (:func:`cpgjax.sharding.batch_mesh`), the batch fits are split over its devices."""
     t_start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -363,7 +369,7 @@ def run(
         tasks = [(model, load_targets(data, fmt, unit), tuple(joints) if joints else None)]
     config = F.FitConfig() if steps is None else F.FitConfig(steps=steps, chunks=10 if steps % 10 == 0 else 1)
     for name, targets, task_joints in tasks:
-        fit_task(out, name, targets, task_joints, config=config, batch_size=batch_size, progress=progress)
+        fit_task(out, name, targets, task_joints, config=config, batch_size=batch_size, progress=progress, mesh=mesh)
     fits = {name: _load_fits(out, name) for name in dict.fromkeys(task[0] for task in tasks)}
     summary = summarise(out, tasks, fits, config)
     transient = None

@@ -40,9 +40,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+from jax.sharding import Mesh
 from jaxtyping import Array, ArrayLike
 
 from .network import HybridNetwork, SwitchedNetwork
+from .sharding import map_batch
 from .simulate import _cast, _from_rows, _lanes_last, _rows_step, _to_rows, raise_for_lanes, rk4_step
 
 __all__ = [
@@ -317,14 +319,17 @@ def _state_ndim(system) -> int:
 
 
 @eqx.filter_jit
-def _find(system, y0, period_guess, config: tuple, axes: tuple):
+def _find(system, y0, period_guess, config: tuple, axes: tuple, mesh: Mesh | None):
     fn = lambda s, y, T: _find_one(s, y, T, **dict(config))  # noqa: E731
-    if axes != (None, None):
-        # batched systems map every array leaf with a batch axis (a Field's scalars are shared)
-        system_axes = jax.tree.map(lambda x: 0 if eqx.is_array(x) and x.ndim else None, system)
-        in_axes = (system_axes if axes[0] is not None else None, axes[1], 0 if jnp.ndim(period_guess) else None)
-        fn = eqx.filter_vmap(fn, in_axes=in_axes)
-    return fn(system, y0, period_guess)
+    if axes == (None, None):
+        if mesh is not None:
+            raise ValueError("find_limit_cycle: a mesh splits a batch; got one system and one state")
+        return fn(system, y0, period_guess)
+    # batched systems map every array leaf with a batch axis (a Field's scalars are shared)
+    system_axes = jax.tree.map(lambda x: 0 if eqx.is_array(x) and x.ndim else None, system)
+    in_axes = (system_axes if axes[0] is not None else None, axes[1], 0 if jnp.ndim(period_guess) else None)
+    lanes = eqx.filter_vmap(fn, in_axes=in_axes)
+    return map_batch(lanes, mesh, system, y0, period_guess, in_axes=(axes[0], axes[1], in_axes[2]))
 
 
 def find_limit_cycle(
@@ -339,6 +344,7 @@ def find_limit_cycle(
     max_newton: int = 40,
     dtype: str = "float32",
     throw: bool | None = None,
+    mesh: Mesh | None = None,
 ) -> LimitCycle:
     """The periodic orbit that the flow from ``y0`` settles on, by shooting.
 
@@ -363,6 +369,7 @@ def find_limit_cycle(
         dtype: ``"float32"`` or ``"float64"`` (needs ``jax_enable_x64``).
         throw: raise :class:`LimitCycleError` if no cycle is found. Default: raise for a single
             system, return per-lane :class:`CycleStatus` for a batch.
+        mesh: split a batch over this mesh's devices (:func:`cpgjax.sharding.batch_mesh`).
     """
     _check_system(system, "find_limit_cycle")
     if dtype not in ("float32", "float64"):
@@ -406,7 +413,7 @@ def find_limit_cycle(
         ("tol", tol),
         ("max_newton", int(max_newton)),
     )
-    cycle = _find(_cast(system, dtype), y0, period, config, axes[:2])
+    cycle = _find(_cast(system, dtype), y0, period, config, axes[:2], mesh)
     if throw if throw is not None else axes[2] is None:
         cycle.raise_for_status()
     return cycle
@@ -586,6 +593,7 @@ def recovery(
     tol: float = 0.02,
     checks_per_period: int = 16,
     keep_distance: bool = False,
+    mesh: Mesh | None = None,
 ) -> Recovery:
     """Integrate perturbed states ``y0`` (``(lanes,) + state_shape``) for ``periods`` periods of
     the cycle and measure their return: the distance to the orbit (to the polygon through its
@@ -596,7 +604,8 @@ def recovery(
     ``system`` and ``cycle`` are one system and its cycle, or batches whose lanes match ``y0``
     one to one. The flow is the cycle's own RK4 map (``steps_per_period`` steps of ``T / steps``),
     so the orbit samples are exactly invariant under it. Lanes run on the minor axis, as in
-    :func:`cpgjax.simulate`'s ``rk4`` path.
+    :func:`cpgjax.simulate`'s ``rk4`` path. With ``mesh`` (:func:`cpgjax.sharding.batch_mesh`),
+    the lanes are split over its devices.
     """
     y0 = _check_lanes(system, cycle, y0, "recovery")
     system = _cast(system, y0.dtype)  # integrate in the cycle's dtype, whatever the system's
@@ -608,16 +617,15 @@ def recovery(
     if not tol > 0:
         raise ValueError(f"recovery: tol must be > 0, got {tol}")
     phase0 = jnp.full(y0.shape[:1], jnp.nan, y0.dtype) if phase0 is None else jnp.asarray(phase0, y0.dtype)
-    return _evolve(
-        system,
-        cycle,
-        y0,
-        phase0,
-        periods=int(periods),
-        checks=int(checks_per_period),
-        tol=float(tol),
-        keep=keep_distance,
-    )
+    settings = {"periods": int(periods), "checks": int(checks_per_period), "tol": float(tol), "keep": keep_distance}
+
+    def lanes_first(system, cycle, y0, phase0):  # map_batch splits leading axes; distance has lanes last
+        result = _evolve(system, cycle, y0, phase0, **settings)
+        return result if result.distance is None else eqx.tree_at(lambda r: r.distance, result, result.distance.T)
+
+    per_lane = 0 if cycle.period.ndim else None  # a batch of systems and cycles, one per lane
+    result = map_batch(lanes_first, mesh, system, cycle, y0, phase0, in_axes=(per_lane, per_lane, 0, 0))
+    return result if result.distance is None else eqx.tree_at(lambda r: r.distance, result, result.distance.T)
 
 
 def asymptotic_phase(system: System, cycle: LimitCycle, y: ArrayLike, *, periods: int = 20) -> tuple[Array, Array]:

@@ -27,6 +27,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 
 from ._jobs import machine_info, run_job
 from .design import DesignSpec, design
@@ -83,7 +84,7 @@ def _stats(times: np.ndarray, cycle_multiplier: float, period: float, shifts: np
     }
 
 
-def _ensemble(systems, cycles: LimitCycle, key, size: int, periods: int, tol: float, components=None):
+def _ensemble(systems, cycles: LimitCycle, key, size: int, periods: int, tol: float, components=None, mesh=None):
     """Recovery of the same perturbation ensemble (same phases, directions and magnitudes in
     each cycle's scale) for a batch of systems; returns times and shifts, shape (systems, size)."""
     count = cycles.period.shape[0]
@@ -95,7 +96,13 @@ def _ensemble(systems, cycles: LimitCycle, key, size: int, periods: int, tol: fl
         return jnp.repeat(x, size, axis=0)
 
     rec = recovery(
-        jax.tree.map(repeat, systems), jax.tree.map(repeat, cycles), states, phase0=phase0, periods=periods, tol=tol
+        jax.tree.map(repeat, systems),
+        jax.tree.map(repeat, cycles),
+        states,
+        phase0=phase0,
+        periods=periods,
+        tol=tol,
+        mesh=mesh,
     )
     shape = (count, size)
     return np.asarray(rec.time_periods).reshape(shape), np.asarray(rec.phase_shift).reshape(shape)
@@ -129,10 +136,13 @@ def compute(
     tol: float = 0.02,
     seed: int = 0,
     isochron_points: int = 61,
+    mesh: Mesh | None = None,
 ) -> Study:
     """Run the comparison (see the module docstring). ``damping`` lists the hybrid's eps = delta
     of the sweep (it must contain the default, 0.1); ``ensemble`` perturbations per system over
-    ``periods`` periods; recovered once within ``tol`` (a fraction of the cycle's scale)."""
+    ``periods`` periods; recovered once within ``tol`` (a fraction of the cycle's scale). With
+    ``mesh`` (:func:`cpgjax.sharding.batch_mesh`), the cycles and ensembles are split over its
+    devices."""
     t_start = time.perf_counter()
     damping = tuple(float(d) for d in damping)
     if DEFAULT_DAMPING not in damping:
@@ -148,8 +158,8 @@ def compute(
     nets = [_oscillator(*dampings(k, b or "same_eps", d, d), omega) for k, b, d in labels]
     systems = _stack(nets)
     start = jnp.broadcast_to(jnp.array([[0.8 * AMPLITUDE_DEG], [0.0]]), (len(nets), 2, 1))
-    cycles = find_limit_cycle(systems, start, period=T, steps_per_period=STEPS, throw=True)
-    times, shifts = _ensemble(systems, cycles, key, ensemble, periods, tol)
+    cycles = find_limit_cycle(systems, start, period=T, steps_per_period=STEPS, throw=True, mesh=mesh)
+    times, shifts = _ensemble(systems, cycles, key, ensemble, periods, tol, mesh=mesh)
     multiplier = np.asarray(cycles.leading_multiplier)
     period = np.asarray(cycles.period)
 
@@ -205,7 +215,7 @@ def compute(
     )
     cpg_systems = _stack(cpg_nets)
     angles = np.arange(3)
-    cpg_t, cpg_s = _ensemble(cpg_systems, cpg_cycles, key, ensemble, periods, tol, components=angles)
+    cpg_t, cpg_s = _ensemble(cpg_systems, cpg_cycles, key, ensemble, periods, tol, components=angles, mesh=mesh)
     cpg_mult = np.asarray(cpg_cycles.leading_multiplier)
     cpg_period = np.asarray(cpg_cycles.period)
     paper = _take(cpg_cycles, 0)
@@ -217,7 +227,7 @@ def compute(
     )
     # one joint displaced at a time (the paper: the hybrid's advantage shows most at the hip)
     per_joint = {
-        name: _ensemble(cpg_systems, cpg_cycles, key, ensemble, periods, tol, components=[j])
+        name: _ensemble(cpg_systems, cpg_cycles, key, ensemble, periods, tol, components=[j], mesh=mesh)
         for j, name in enumerate(PAPER_NAMES)
     }
     cpg_times, cpg_cmp = {}, {}

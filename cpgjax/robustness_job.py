@@ -30,11 +30,13 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 from tqdm.auto import tqdm
 
 from ._jobs import machine_info, run_job
 from .biped import model, robustness, walker
 from .presets import OSCILLATORS
+from .sharding import agree
 
 BASIS = "equal_total_damping"
 FORCE_BINS = 8
@@ -113,8 +115,10 @@ def compute(
     contact_reset: bool = False,
     randomisation: robustness.Randomisation | None = None,
     progress: bool = True,
+    mesh: Mesh | None = None,
 ) -> Study:
-    """Run (or finish) the study into ``out`` (module docstring) and summarise it."""
+    """Run (or finish) the study into ``out`` (module docstring) and summarise it; with ``mesh``
+    (:func:`cpgjax.sharding.batch_mesh`), each batch is split over its devices."""
     r = robustness.Randomisation() if randomisation is None else randomisation
     if n < 1 or batch_size < 1:
         raise ValueError(f"robustness: n={n} and batch_size={batch_size} must be >= 1")
@@ -125,10 +129,11 @@ def compute(
     _check_config(out, _config(n, seed, duration_s, contact_reset, r))
     path = out / "results.csv"
     finished = {(int(row["index"]), row["oscillator"]) for row in _read(path)}
-    todo = [i for i in range(n) if any((i, k) not in finished for k in OSCILLATORS)]
+    left = agree(np.asarray([any((i, k) not in finished for k in OSCILLATORS) for i in range(n)]))
+    todo = np.flatnonzero(left).tolist()
     table = robustness.sample(n, seed, r)
     bases = _bases(contact_reset)
-    run = _runner(round(duration_s / TIMESTEP_S))
+    run = _runner(round(duration_s / TIMESTEP_S), mesh)
     size = min(batch_size, n)
 
     new_file = not path.exists()
@@ -175,10 +180,10 @@ TIMESTEP_S = float(model.load_model().opt.timestep)
 
 
 @functools.cache
-def _runner(n_steps: int):
+def _runner(n_steps: int, mesh: Mesh | None):
     """The compiled rollout of ``n_steps`` to outcomes (one per process: a resumed study reuses it)."""
     mx = model.put_model()
-    return jax.jit(lambda batch: walker.outcome(walker.rollout(mx, batch, n_steps)[0], batch))
+    return jax.jit(lambda batch: walker.outcome(walker.rollout(mx, batch, n_steps, mesh=mesh)[0], batch))
 
 
 def _rate(fell: np.ndarray) -> float | None:

@@ -12,8 +12,9 @@ import pytest
 from cpgjax import integrate_fixed
 from cpgjax.biped import model, robustness, search
 from cpgjax.biped import walker as W
+from cpgjax.sharding import batch_mesh
 
-pytestmark = pytest.mark.xdist_group("biped")  # one worker compiles the shared rollout
+pytestmark = [pytest.mark.xdist_group("biped"), pytest.mark.slow]  # one worker compiles the shared rollout
 
 STEPS = 240  # 1.2 s at the 5 ms step
 PUSH_AFTER_S = 0.2
@@ -139,6 +140,21 @@ def test_non_finite_lanes_are_flagged_and_do_not_stop_the_batch(lanes, mx):
     # the other lanes are what they would be alone
     alone, _ = jax.jit(lambda w: W.rollout(mx, w, STEPS))(base)
     np.testing.assert_allclose(alone.data.qpos, state.data.qpos[0], atol=1e-4)
+
+
+@pytest.mark.multidevice
+def test_a_sharded_rollout_equals_the_single_device_one(lanes, mx):
+    """Five lanes over 8 devices: padded with copies of the falling lane 4, which never show."""
+    base, batch, state, trace = lanes
+    mesh = batch_mesh()
+    split, split_trace = jax.jit(lambda w: W.rollout(mx, w, STEPS, save_every=1, mesh=mesh))(batch)
+    assert split.done.shape == (5,) and split_trace.qpos.shape == trace.qpos.shape
+    np.testing.assert_array_equal(np.asarray(split.done), np.asarray(state.done))
+    np.testing.assert_array_equal(np.asarray(split_trace.done), np.asarray(trace.done))
+    np.testing.assert_allclose(np.asarray(split_trace.qpos), np.asarray(trace.qpos), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(split_trace.torque), np.asarray(trace.torque), rtol=1e-3, atol=0.5)
+    with pytest.raises(ValueError, match="a mesh splits a batch; got one biped"):
+        W.rollout(mx, base, STEPS, mesh=mesh)
 
 
 def test_a_fall_sets_done_and_freezes_the_lane(lanes):

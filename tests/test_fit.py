@@ -88,6 +88,7 @@ def test_loss_gradient_matches_finite_differences(x64):
         assert g[idx] == pytest.approx(fd, rel=1e-4, abs=1e-7), key
 
 
+@pytest.mark.xdist_group("fit_batch")  # test_sharding compares its shapes on 8 devices
 def test_batch_equals_one_by_one_and_a_failing_lane_is_flagged():
     targets = [sine_target("a", 20.0, 3.0, 1.0, 3.0), sine_target("b", 12.0, -2.0, 1.3, 2.0)]
     models = [F.extended_model(t, harmonics=2) for t in targets]

@@ -3,13 +3,15 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from cpgjax import robustness_job
 from cpgjax.biped.robustness import Randomisation
 from cpgjax.cli import main
+from cpgjax.sharding import batch_mesh
 
-pytestmark = pytest.mark.xdist_group("biped")
+pytestmark = [pytest.mark.xdist_group("biped"), pytest.mark.slow]
 
 
 def test_walk_job_writes_the_summary_and_figures(tmp_path, capsys):
@@ -34,7 +36,13 @@ def test_walk_rejects_a_short_duration(capsys):
     assert "duration_s must be > 2.0 s, got 1.0" in capsys.readouterr().err
 
 
-def test_robustness_study_resumes_and_refuses_other_settings(tmp_path):
+def scenario(lines, index: str) -> list[list[str]]:
+    """The rows of one scenario in results.csv lines, by oscillator."""
+    return sorted((row for row in csv.reader(lines) if row[0] == index), key=lambda row: row[1])
+
+
+@pytest.mark.multidevice
+def test_robustness_study_resumes_on_eight_devices_and_refuses_other_settings(tmp_path):
     out = tmp_path / "study"
     settings = {"n": 4, "batch_size": 3, "duration_s": 1.0, "randomisation": Randomisation(after_s=0.3)}
     first = robustness_job.run(out, progress=False, **settings)
@@ -44,14 +52,19 @@ def test_robustness_study_resumes_and_refuses_other_settings(tmp_path):
     assert {"fall_rate_sweeps.png", "fall_rate_map.png"} <= set(first["figures"])
     lines = (out / "results.csv").read_text().splitlines()
     assert len(lines) == 13
-    # an interrupted study: the rows of scenario 3 never reached the file
+    # an interrupted study: the rows of scenario 3 never reached the file; it is redone sharded
+    # over 8 devices (one batch of 3 x 3 lanes, padded to 16)
     kept = [line for line in lines if not line.startswith("3,")]
     (out / "results.csv").write_text("\n".join(kept) + "\n")
-    again = robustness_job.run(out, progress=False, **settings)
+    again = robustness_job.run(out, progress=False, mesh=batch_mesh(), **settings)
     assert again["computed_rollouts_this_run"] == 3 and again["rollouts"] == 12
     resumed = (out / "results.csv").read_text().splitlines()
     assert resumed[: len(kept)] == kept  # what was saved stays as it was
-    assert sorted(resumed[1:]) == sorted(lines[1:])  # and the redone scenario is the same
+    # and the redone scenario is the same, to the sharded run's rounding
+    redone, original = (scenario(rows, "3") for rows in (resumed[len(kept) :], lines))
+    assert [row[1] for row in redone] == [row[1] for row in original]
+    numbers = [np.asarray([row[2:] for row in rows], float) for rows in (redone, original)]
+    np.testing.assert_allclose(*numbers, rtol=1e-5, atol=1e-4)
     assert again["fall_rate_by_oscillator"] == first["fall_rate_by_oscillator"]
     with pytest.raises(ValueError, match="n: 4 there, 5 now"):
         robustness_job.run(out, progress=False, **dict(settings, n=5))

@@ -24,6 +24,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 from mujoco import mjx
 
 from ..network import time_scale
@@ -124,12 +125,14 @@ def search(
     seed: int = 0,
     space: dict | None = None,
     progress: Callable[[dict], None] | None = None,
+    mesh: Mesh | None = None,
 ) -> SearchResult:
     """Cross-entropy search for a walking gait (module docstring); ``base`` defaults to
     :func:`default_walker`. Candidates start with joint and trunk velocity errors of standard
     deviation ``qvel_noise`` (rad/s, m/s); with ``scenarios``, each candidate also meets a
     scenario of :mod:`cpgjax.biped.robustness` drawn from it (body, gains, push), for gaits that
-    survive them."""
+    survive them. With ``mesh`` (:func:`cpgjax.sharding.batch_mesh`), each population's rollouts
+    are split over its devices."""
     base = default_walker() if base is None else base
     space = SPACE if space is None else space
     _check_space(space)
@@ -141,7 +144,7 @@ def search(
     names = list(space)
     low, high = (np.asarray([space[k][i] for k in names]) for i in (0, 1))
     n_steps = round(horizon_s / float(mx.opt.timestep))
-    run = jax.jit(lambda w: outcome(rollout(mx, w, n_steps)[0], w))
+    run = jax.jit(lambda w: outcome(rollout(mx, w, n_steps, mesh=mesh)[0], w))
     rng = np.random.default_rng(seed)
     mean, std = (low + high) / 2, (high - low) / 3
     n_elite = max(2, round(elite_fraction * population))

@@ -40,6 +40,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.sharding import Mesh
 from jaxtyping import Array, ArrayLike
 from mujoco import mjx
 
@@ -47,6 +48,7 @@ from ..gait.normative import normative_gait
 from ..gait.reference import PhaseTrajectory
 from ..network import HybridNetwork, SwitchedNetwork, convert_units, time_scale
 from ..presets import paper_cpg, paper_initial_state
+from ..sharding import map_batch
 from ..simulate import network_step
 from . import model
 from .model import PITCH, ROOT_X, TRUNK_BODY, BodyVariation, layout, vary
@@ -425,18 +427,28 @@ def _rollout_one(mx: mjx.Model, walker: Walker, n_steps: int, save_every: int | 
 
 
 def rollout(
-    mx: mjx.Model, walker: Walker, n_steps: int, *, save_every: int | None = None, batched: bool | None = None
+    mx: mjx.Model,
+    walker: Walker,
+    n_steps: int,
+    *,
+    save_every: int | None = None,
+    batched: bool | None = None,
+    mesh: Mesh | None = None,
 ) -> tuple[WalkState, Trace | None]:
     """``n_steps`` steps of one biped or a batch (every leaf of ``walker`` with the same leading
     axis; ``batched`` defaults to whether ``walker.omega`` has one). Returns the final
     :class:`WalkState` and, with ``save_every``, a :class:`Trace` of every ``save_every``-th step
-    (time axis after the batch axis)."""
+    (time axis after the batch axis). With ``mesh`` (:func:`cpgjax.sharding.batch_mesh`), the
+    batch is split over its devices (:func:`cpgjax.sharding.map_batch`)."""
     if n_steps < 1 or (save_every is not None and (save_every < 1 or n_steps % save_every)):
         raise ValueError(f"rollout: n_steps={n_steps} must be a positive multiple of save_every={save_every}")
     batched = jnp.ndim(walker.omega) > 0 if batched is None else batched
     one = jax.tree_util.Partial(_rollout_one, n_steps=n_steps, save_every=save_every)
-    run = jax.vmap(lambda w: one(mx, w)) if batched else lambda w: one(mx, w)
-    return run(walker)
+    if not batched:
+        if mesh is not None:
+            raise ValueError("rollout: a mesh splits a batch; got one biped")
+        return one(mx, walker)
+    return map_batch(lambda w, m: jax.vmap(lambda x: one(m, x))(w), mesh, walker, mx, in_axes=(0, None))
 
 
 RECOVERY_MARGIN_S = 1.0  # a push is recovered if the error stayed within tolerance this long before the end
