@@ -19,6 +19,7 @@ LAST_FIGURE = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
 def test_notebook_executes(path, tmp_path, monkeypatch):
     monkeypatch.setenv("CPGJAX_NOTEBOOK_SMALL", "1")

@@ -228,6 +228,7 @@ def trained():
     return train_estimator(t, signals, ("a", "b", "c"), events=events)
 
 
+@pytest.mark.xdist_group("trained")  # one worker trains the estimator
 def test_estimator_tracks_the_phase(trained):
     est, training = trained
     assert training.strides >= 20
@@ -243,6 +244,7 @@ def test_estimator_tracks_the_phase(trained):
         assert np.sqrt(np.mean(wrap(np.asarray(out.phases)[late, k] - true[late]) ** 2)) < 2 * np.pi * 0.05
 
 
+@pytest.mark.xdist_group("trained")  # one worker trains the estimator
 def test_estimator_online_updates_equal_the_recording_run_and_vmap(trained):
     est, _ = trained
     t, signals, _, _ = walk(3.0, 100.0, seed=2)
@@ -269,6 +271,7 @@ def test_estimator_online_updates_equal_the_recording_run_and_vmap(trained):
         np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(estimate(est, s[0], s[1]).phase), atol=1e-4)
 
 
+@pytest.mark.xdist_group("trained")  # one worker trains the estimator
 def test_estimator_irregular_sampling_and_dropouts(trained):
     est, _ = trained
     t, signals, _, true = walk(20.0, 100.0, seed=6, jitter=0.5)
@@ -289,6 +292,7 @@ def test_estimator_irregular_sampling_and_dropouts(trained):
     assert np.max(np.abs(err[(t > 15) & (t < 16)])) < 2 * np.pi * 0.05
 
 
+@pytest.mark.xdist_group("trained")  # the same shapes as `trained`: its compiled fits
 def test_training_without_events_uses_the_first_sensor():
     t, signals, events, true = walk(30.0, 100.0, seed=7)
     starts = cycle_starts(t, signals[:, 0])
@@ -314,6 +318,7 @@ def test_reference_phase_and_templates():
         cycle_templates(t, signal, [0.0, 1.0])
 
 
+@pytest.mark.xdist_group("trained")  # one worker trains the estimator
 def test_estimator_errors(trained):
     est, _ = trained
     with pytest.raises(ValueError, match=r"shape \(2,\); expected \(3,\)"):

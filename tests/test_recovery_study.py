@@ -7,6 +7,8 @@ import pytest
 
 from cpgjax import cli, recovery_study
 
+pytestmark = [pytest.mark.xdist_group("recovery_study"), pytest.mark.slow]  # one worker runs its study
+
 KINDS = ("hybrid", "vdp", "rayleigh")
 FIELDS = ("median_recovery_periods", "iqr_recovery_periods", "floquet_multiplier")
 

@@ -10,6 +10,8 @@ import cpgjax as cj
 from cpgjax import biped, cli
 from cpgjax.presets import PAPER_NAMES, TABLE_1, TABLE_2
 
+pytestmark = pytest.mark.xdist_group("reproduce")  # one worker runs the module's reproduction
+
 
 @pytest.fixture(scope="module")
 def out(tmp_path_factory):

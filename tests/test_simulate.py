@@ -198,7 +198,10 @@ def test_jit_and_vmap_of_simulate(net, cycle_states):
 
 @pytest.mark.parametrize(
     ("switched", "kw"),
-    [(False, dict(rtol=1e-10, atol=1e-10)), (True, dict(solver="rk4", dt0=T / 400))],
+    [
+        (False, dict(rtol=1e-10, atol=1e-10)),
+        pytest.param(True, dict(solver="rk4", dt0=T / 400), marks=pytest.mark.slow),
+    ],
     ids=["adaptive-smooth", "rk4-switched"],
 )
 def test_gradients_against_finite_differences(x64, net, cycle_states, switched, kw):
