@@ -38,7 +38,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax  # noqa: E402
-from bench_preset import environment, environment_line, fmt, load_average, time_calls, write_json  # noqa: E402
+from bench_preset import environment, environment_line, fmt, report, time_calls, write_json  # noqa: E402
 
 jax.config.update("jax_enable_x64", False)  # bench_preset turns x64 on for its own reference
 
@@ -310,10 +310,7 @@ def main(argv=None) -> int:
                 "value": f"platform {on}, batches {args.batch_list}",
             }
         )
-    for t in targets:
-        print(f"target: {t['target']}: {t['verdict']} ({t['value']})")
-    env["loadavg_at_end"] = load_average()
-    print(f"load average at the end: {env['loadavg_at_end']}")
+    report(env, targets)
     if args.json:
         write_json(
             args.json,

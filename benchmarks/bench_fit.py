@@ -72,8 +72,8 @@ from bench_preset import (  # noqa: E402
     environment,
     environment_line,
     fmt,
-    load_average,
     numpy_parameters,
+    report,
     switched_field,
     time_calls,
     write_json,
@@ -526,8 +526,7 @@ def main(argv=None) -> int:
         f"target: {targets_report['speedup']['target']}: {verdict(speed_ok)}"
         f" ({'n/a' if speedup is None else fmt(speedup)}x, cpgjax on {env['platform']} at N = {args.n})"
     )
-    env["loadavg_at_end"] = load_average()
-    print(f"load average at the end: {env['loadavg_at_end']} (timings are wall-clock; other load slows them)")
+    report(env)
 
     if args.json:
         out = {

@@ -45,7 +45,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax  # noqa: E402
-from bench_preset import environment, environment_line, fmt, load_average, time_calls, write_json  # noqa: E402
+from bench_preset import environment, environment_line, fmt, report, time_calls, write_json  # noqa: E402
 
 # bench_preset turns x64 on for its float64 reference; the estimator is benchmarked as trained by
 # default, in float32 (train_estimator follows the default float dtype).
@@ -662,11 +662,8 @@ def main(argv=None) -> int:
             "value": f"max {worst:.3g} rad",
         }
     )
-    for t in targets:
-        print(f"target: {t['target']}: {t['verdict']} ({t['value']})")
+    report(env, targets)
     figures["targets"] = targets
-    env["loadavg_at_end"] = load_average()
-    print(f"load average at the end: {env['loadavg_at_end']} (timings are wall-clock; other load slows them)")
     if args.json:
         write_json(args.json, figures)
     return 0

@@ -270,6 +270,15 @@ def environment(**settings) -> dict:
     }
 
 
+def report(env: dict, targets: list[dict] = ()) -> None:
+    """Print each target (``target``, ``verdict``, ``value``) and record and print the load
+    average at the end in ``env``."""
+    for t in targets:
+        print(f"target: {t['target']}: {t['verdict']} ({t['value']})")
+    env["loadavg_at_end"] = load_average()
+    print(f"load average at the end: {env['loadavg_at_end']} (timings are wall-clock; other load slows them)")
+
+
 def environment_line(env: dict) -> str:
     """The one-line summary of :func:`environment` that each benchmark prints first."""
     return (
@@ -419,10 +428,7 @@ def main(argv=None) -> int:
             "value": f"max error {max_err:.3g} deg",
         }
     )
-    for t in targets:
-        print(f"target: {t['target']}: {t['verdict']} ({t['value']})")
-    env["loadavg_at_end"] = load_average()
-    print(f"load average at the end: {env['loadavg_at_end']} (timings are wall-clock; other load slows them)")
+    report(env, targets)
 
     if args.json:
         out = {

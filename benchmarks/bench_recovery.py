@@ -52,7 +52,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from bench_preset import environment, environment_line, fmt, load_average, numpy_field, time_calls, write_json  # noqa: E402
+from bench_preset import environment, environment_line, fmt, numpy_field, report, time_calls, write_json  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 import cpgjax  # noqa: E402
@@ -583,8 +583,7 @@ def main(argv=None) -> int:
     for c in checks:
         print(f"check: {c['check']}: {c['verdict']} ({c['value']})")
     print("targets: none set (figures only)")
-    env["loadavg_at_end"] = load_average()
-    print(f"load average at the end: {env['loadavg_at_end']} (timings are wall-clock; other load slows them)")
+    report(env)
 
     if args.json:
         skip = ("json", "magnitude", "eps", "delta", "amplitude")

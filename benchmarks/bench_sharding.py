@@ -34,7 +34,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax  # noqa: E402
 from bench_fit import make_targets  # noqa: E402
-from bench_preset import environment, environment_line, fmt, load_average, time_calls, write_json  # noqa: E402
+from bench_preset import environment, environment_line, fmt, report, time_calls, write_json  # noqa: E402
 
 jax.config.update("jax_enable_x64", False)  # bench_preset turns x64 on for its own reference
 
@@ -129,14 +129,18 @@ def main(argv=None) -> int:
                 {"workload": name, "devices": k, "batch": batch, "rate": rate, "efficiency": efficiency, **t}
             )
             print(f"{k:>8} {batch:>8} {t['compile_s']:>10.3g} {t['warm_s']:>8.3g} {fmt(rate):>10} {efficiency:>10.1%}")
-    at_target = [r for r in figures["runs"] if r["devices"] == EFFICIENCY_TARGET_K]
-    for r in at_target:
-        verdict = "MET" if r["efficiency"] >= EFFICIENCY_TARGET else "MISSED"
-        goal = f"{r['workload']} efficiency >= {EFFICIENCY_TARGET:.0%} at {EFFICIENCY_TARGET_K} devices"
-        print(f"target: {goal}: {verdict} ({r['efficiency']:.1%})")
-    if not at_target:
-        print(f"target: efficiency at {EFFICIENCY_TARGET_K} devices not measured (devices: {args.devices_list})")
-    figures["loadavg_at_end"] = load_average()
+    goal = f"efficiency >= {EFFICIENCY_TARGET:.0%} at {EFFICIENCY_TARGET_K} devices"
+    targets = [
+        {
+            "target": f"{r['workload']} {goal}",
+            "verdict": "MET" if r["efficiency"] >= EFFICIENCY_TARGET else "MISSED",
+            "value": f"{r['efficiency']:.1%}",
+        }
+        for r in figures["runs"]
+        if r["devices"] == EFFICIENCY_TARGET_K
+    ] or [{"target": goal, "verdict": "NOT MEASURED", "value": f"devices {args.devices_list}"}]
+    report(env, targets)
+    figures["targets"] = targets
     if args.json:
         write_json(args.json, figures)
     return 0

@@ -609,6 +609,13 @@ class FitResult:
         return jax.tree.map(lambda x: x[i], self.network)
 
 
+@eqx.filter_jit
+def _fit_errors(net, y0, period, problems: _Problem, samples: int, mesh: Mesh | None) -> Array:
+    """Per lane, the fitted orbit's mean squared errors inside the loss, ``(B, J)``."""
+    errors = jax.vmap(lambda n, y, T, p: _orbit_errors(n, y, T, p, samples)[0])
+    return map_batch(errors, mesh, net, y0, period, problems)
+
+
 def _cycles(net, y0, period, config: FitConfig, mesh: Mesh | None):
     return find_limit_cycle(
         net,
@@ -699,8 +706,7 @@ def fit(
     rms, cycles = _cycle_errors(cycle, problems)
     cycle_period = np.asarray(cycle.period)
     multiplier = np.abs(np.asarray(cycle.leading_multiplier))
-    orbit_errors = jax.vmap(lambda n, y, T, p: _orbit_errors(n, y, T, p, config.samples))
-    fit_mse, _ = map_batch(orbit_errors, mesh, net, y_fit, period, problems)
+    fit_mse = _fit_errors(net, y_fit, period, problems, config.samples, mesh)
     target_period = np.asarray(periods)
     stable = (
         np.isfinite(cycle_period)

@@ -526,7 +526,6 @@ def _lanes(system, batched: bool):
     return _lanes_last(system, batched)
 
 
-@eqx.filter_jit
 def _evolve(system, cycle: LimitCycle, y0: Array, phase0, *, periods: int, checks: int, tol: float, keep: bool):
     lanes = y0.shape[0]
     d = int(np.prod(y0.shape[1:]))
@@ -566,6 +565,21 @@ def _evolve(system, cycle: LimitCycle, y0: Array, phase0, *, periods: int, check
         distance=jnp.concatenate([dist0[None], dists]) if keep else None,
         ok=alive,
     )
+
+
+@eqx.filter_jit
+def _recover(system, cycle: LimitCycle, y0: Array, phase0, settings: tuple, mesh: Mesh | None):
+    """:func:`_evolve` on one device, or with its lanes split over ``mesh``."""
+    if mesh is None:
+        return _evolve(system, cycle, y0, phase0, **dict(settings))
+
+    def lanes_first(system, cycle, y0, phase0):  # map_batch splits leading axes; distance has lanes last
+        result = _evolve(system, cycle, y0, phase0, **dict(settings))
+        return result if result.distance is None else eqx.tree_at(lambda r: r.distance, result, result.distance.T)
+
+    per_lane = 0 if cycle.period.ndim else None  # a batch of systems and cycles, one per lane
+    result = map_batch(lanes_first, mesh, system, cycle, y0, phase0, in_axes=(per_lane, per_lane, 0, 0))
+    return result if result.distance is None else eqx.tree_at(lambda r: r.distance, result, result.distance.T)
 
 
 def _check_lanes(system, cycle: LimitCycle, y0: Array, name: str) -> Array:
@@ -617,15 +631,13 @@ def recovery(
     if not tol > 0:
         raise ValueError(f"recovery: tol must be > 0, got {tol}")
     phase0 = jnp.full(y0.shape[:1], jnp.nan, y0.dtype) if phase0 is None else jnp.asarray(phase0, y0.dtype)
-    settings = {"periods": int(periods), "checks": int(checks_per_period), "tol": float(tol), "keep": keep_distance}
-
-    def lanes_first(system, cycle, y0, phase0):  # map_batch splits leading axes; distance has lanes last
-        result = _evolve(system, cycle, y0, phase0, **settings)
-        return result if result.distance is None else eqx.tree_at(lambda r: r.distance, result, result.distance.T)
-
-    per_lane = 0 if cycle.period.ndim else None  # a batch of systems and cycles, one per lane
-    result = map_batch(lanes_first, mesh, system, cycle, y0, phase0, in_axes=(per_lane, per_lane, 0, 0))
-    return result if result.distance is None else eqx.tree_at(lambda r: r.distance, result, result.distance.T)
+    settings = (
+        ("periods", int(periods)),
+        ("checks", int(checks_per_period)),
+        ("tol", float(tol)),
+        ("keep", keep_distance),
+    )
+    return _recover(system, cycle, y0, phase0, settings, mesh)
 
 
 def asymptotic_phase(system: System, cycle: LimitCycle, y: ArrayLike, *, periods: int = 20) -> tuple[Array, Array]:
