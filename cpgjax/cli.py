@@ -102,9 +102,6 @@ def build_parser() -> argparse.ArgumentParser:
     wk.add_argument("--out", default="cpgjax-walk", help="output folder (default: %(default)s)")
     wk.add_argument("--duration", type=float, default=30.0, help="simulated seconds (default: %(default)s)")
     wk.add_argument("--controller", choices=CONTROLLER_CHOICES, help=CONTROLLER_HELP)
-    wk.add_argument(
-        "--search", type=int, default=0, metavar="K", help="first search the gains for K iterations (default: none)"
-    )
     rb = sub.add_parser(
         "robustness", parents=[batch], help="fall rates of MJX bipeds under pushes: hybrid vs van der Pol vs Rayleigh"
     )

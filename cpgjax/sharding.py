@@ -3,7 +3,7 @@ splits a batch over it.
 
 Every batch entry point of the toolkit (:func:`cpgjax.fit.fit` and :func:`~cpgjax.fit.minimise`,
 :func:`cpgjax.find_limit_cycle`, :func:`cpgjax.limit_cycle.recovery`,
-:func:`cpgjax.biped.walker.rollout`, :func:`cpgjax.biped.search.search`) takes ``mesh=``, a
+:func:`cpgjax.biped.walker.rollout`, :func:`cpgjax.biped.optimise.evaluate`) takes ``mesh=``, a
 :class:`jax.sharding.Mesh` with the one axis :data:`BATCH` (:func:`batch_mesh`), and runs its
 lanes through :func:`map_batch`: the batch is padded to a multiple of the mesh's size by
 repeating its last lane, laid out over the devices with a :class:`~jax.sharding.NamedSharding`,

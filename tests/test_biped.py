@@ -11,7 +11,7 @@ import pytest
 from mujoco import mjx
 
 from cpgjax import integrate_fixed
-from cpgjax.biped import feedback, model, robustness, search
+from cpgjax.biped import feedback, model, optimise, robustness
 from cpgjax.biped import walker as W
 from cpgjax.phase import estimate
 from cpgjax.sharding import batch_mesh
@@ -234,7 +234,7 @@ def test_scenarios_are_reproducible_and_row_wise():
 def test_with_parameters_sets_lanes_and_checks_names():
     base = W.default_walker()
     values = {"period_s": np.asarray([1.2, 1.6]), "hip_kp": np.asarray([100.0, 200.0])}
-    batch = search.with_parameters(base, values)
+    batch = optimise.with_parameters(base, values)
     np.testing.assert_allclose(batch.omega, 2 * np.pi / values["period_s"], rtol=1e-6)
     np.testing.assert_allclose(batch.gains.hip_kp, values["hip_kp"])
     # the heel-strike states of a re-timed cycle: the same angles, the rates scaled
@@ -242,24 +242,29 @@ def test_with_parameters_sets_lanes_and_checks_names():
     np.testing.assert_allclose(batch.strike_states[1, :, 0], base.strike_states[:, 0], rtol=1e-6)
     np.testing.assert_allclose(batch.strike_states[1, :, 1] * factor, base.strike_states[:, 1], rtol=1e-5, atol=1e-7)
     with pytest.raises(ValueError, match="unknown parameters"):
-        search.with_parameters(base, {"hip_gain": np.ones(2)})
+        optimise.with_parameters(base, {"hip_gain": np.ones(2)})
 
 
 # --- the feedback pathways -------------------------------------------------------------------
 
 
+def test_nominal_strike_phases_are_a_symmetric_gait_lagging_the_hip():
+    a, b = W.nominal_strike_phases()
+    # the legs strike half a cycle apart, each after its hip extreme (0 for leg b, pi for leg a)
+    assert abs(math.remainder(a - b - math.pi, 2 * math.pi)) < 0.3
+    assert 0.2 < b < math.pi / 2 and math.pi + 0.2 < a < 1.5 * math.pi
+
+
 def test_strike_states_lie_on_the_cycle_at_its_heel_strikes(mx):
     base = W.default_walker()
     states = np.asarray(base.strike_states)
-    assert float(W.gait_phase(states[1], base.omega)) == pytest.approx(math.pi, abs=1e-4)
-    assert abs(math.remainder(float(W.gait_phase(states[0], base.omega)), 2 * math.pi)) < 1e-2
-    # a period on from the phase-0 state comes back to it (it is on the limit cycle)
+    for state, phase in zip(states, W.nominal_strike_phases(), strict=True):
+        assert abs(math.remainder(float(W.gait_phase(state, base.omega)) - phase, 2 * math.pi)) < 1e-3
+    # a period on from leg a's state comes back to it (it is on the limit cycle)
     dt = float(mx.opt.timestep) / 4
     period = 2 * math.pi / float(base.omega)
     _, ys, _ = integrate_fixed(base.cpg, jnp.asarray(states[0]), t0=0.0, dt=dt, n_steps=round(period / dt))
     np.testing.assert_allclose(ys[-1], states[0], atol=2e-2)
-    # and the hip's rate is zero at both (the extremes of theta9)
-    assert np.abs(states[:, 1, W.HIP]).max() < 1e-2
 
 
 def _strikes(trace, lane):
@@ -268,31 +273,48 @@ def _strikes(trace, lane):
     return [(k, int(strike[k, 1])) for k in np.flatnonzero(strike.any(axis=1) & ~done) if k > 0]
 
 
-def test_phase_reset_puts_the_hip_at_its_heel_strike_state(lanes):
+def _free_step(base, trace, lane, k, dt):
+    """The CPG state a step on from the saved one before step ``k``, without any reset."""
+    before = jnp.asarray(trace.cpg[lane, k - 1])
+    return np.asarray(network_step(base.cpg, float(trace.t[lane, k - 1]), before, dt))
+
+
+def _in_window(base, free, leg_b):
+    goal = base.strike_states[leg_b]
+    gap = float(W.gait_phase(jnp.asarray(free), base.omega) - W.gait_phase(goal, base.omega))
+    return abs(math.remainder(gap, 2 * math.pi)) < W.RESET_WINDOW_RAD
+
+
+def test_phase_reset_puts_the_hip_at_its_heel_strike_state(lanes, mx):
     base, batch, _, trace = lanes
-    amplitude = abs(float(base.cpg_state[0, W.HIP]))
+    dt = float(mx.opt.timestep)
     strikes = _strikes(trace, RESET_HIP)
-    assert strikes, "no heel strike in the reset lane"
+    seen = set()
     for k, leg_b in strikes:
-        hip = np.asarray(trace.cpg[RESET_HIP, k, :, W.HIP])
-        np.testing.assert_allclose(hip, [amplitude if leg_b else -amplitude, 0.0], atol=1e-6)
-    # the open-loop CPG is elsewhere at its heel strikes: the reset moved it
-    open_loop = [
-        abs(float(trace.cpg[0, k, 0, W.HIP]) - (amplitude if b else -amplitude)) for k, b in _strikes(trace, 0)
-    ]
-    assert open_loop and min(open_loop) > 1e-3
+        free = _free_step(base, trace, RESET_HIP, k, dt)
+        now = np.asarray(trace.cpg[RESET_HIP, k])
+        inside = _in_window(base, free, leg_b)
+        seen.add(inside)
+        if inside:  # the hip (angle and rate) at the cycle's state of that heel strike, the knees free
+            np.testing.assert_allclose(now[:, W.HIP], base.strike_states[leg_b][:, W.HIP], atol=1e-6)
+            np.testing.assert_allclose(np.delete(now, W.HIP, axis=1), np.delete(free, W.HIP, axis=1), atol=1e-5)
+        else:  # a touchdown far from the strike's phase (a scuff) resets nothing
+            np.testing.assert_allclose(now, free, atol=1e-5)
+    assert seen == {True, False}, f"the reset lane's touchdowns were all {'inside' if True in seen else 'outside'}"
 
 
 def test_whole_network_reset_moves_halfway_to_the_cycles_strike_state(lanes, mx):
     base, batch, _, trace = lanes
     strikes = _strikes(trace, RESET_WHOLE)
-    assert strikes
     dt = float(mx.opt.timestep)
+    moved = 0
     for k, leg_b in strikes:
-        before = jnp.asarray(trace.cpg[RESET_WHOLE, k - 1])
-        free = np.asarray(network_step(base.cpg, float(trace.t[RESET_WHOLE, k - 1]), before, dt))
-        goal = np.asarray(base.strike_states[0 if leg_b else 1])
-        np.testing.assert_allclose(trace.cpg[RESET_WHOLE, k], free + 0.5 * (goal - free), atol=1e-5)
+        free = _free_step(base, trace, RESET_WHOLE, k, dt)
+        if _in_window(base, free, leg_b):
+            goal = np.asarray(base.strike_states[leg_b])
+            np.testing.assert_allclose(trace.cpg[RESET_WHOLE, k], free + 0.5 * (goal - free), atol=1e-5)
+            moved += 1
+    assert moved, "no heel strike of the whole-network reset lane was inside the reset window"
 
 
 def test_reflexes_add_the_stance_torques_and_gate_the_placement():
@@ -327,10 +349,13 @@ def test_reflexes_add_the_stance_torques_and_gate_the_placement():
     hips = np.asarray(W._torques(still_on, goal, data, v) - W._torques(still, goal, data, v)).reshape(2, 3)[:, 0]
     expected_hip = float(g.reflex_hip_pitch) * pitch_error + float(g.reflex_hip_velocity) * v_error
     assert hips[stance] == pytest.approx(expected_hip, rel=1e-4) and hips[swing] == pytest.approx(0.0, abs=1e-4)
-    # the placement gate: nothing at lift-off (a leg's phase pi), all at heel strike
+    # the placement gate: nothing at lift-off (a leg's phase pi), half way up the ramp at half the
+    # ramp's progress, all from the ramp's end to the heel strike, nothing in stance
+    half = math.pi * (1 + W.PLACEMENT_RAMP / 2)  # leg b's phase then
     np.testing.assert_allclose(W.placement_gate(jnp.asarray(0.0)), [0.0, 0.0], atol=1e-6)  # leg a at pi: lift-off
+    np.testing.assert_allclose(W.placement_gate(jnp.asarray(half)), [0.0, 0.5], atol=1e-6)
     np.testing.assert_allclose(W.placement_gate(jnp.asarray(math.pi - 1e-4)), [1.0, 0.0], atol=1e-6)  # a lands
-    np.testing.assert_allclose(W.placement_gate(jnp.asarray(1.5 * math.pi)), [0.0, 0.5], atol=1e-6)
+    np.testing.assert_allclose(W.placement_gate(jnp.asarray(1.5 * math.pi)), [0.0, 1.0], atol=1e-6)
 
 
 def test_reflex_lane_walks_otherwise(lanes):

@@ -1,6 +1,6 @@
 """The planar biped of Pina Filho & Dutra (Fig. 2, Fig. 10): its kinematics driven by CPG angles
 (:mod:`.kinematics`), and the MJX biped walking under CPG + PD control (:mod:`.model`,
-:mod:`.walker`, :mod:`.robustness`, :mod:`.search`), with sensory feedback to the CPG (the
+:mod:`.walker`, :mod:`.robustness`), with sensory feedback to the CPG (the
 pathways of :mod:`.walker`, the phase estimator of :mod:`.feedback`) and the CMA-ES search per
 oscillator family and controller (:mod:`.optimise`)."""
 

@@ -17,7 +17,10 @@ survival first, then the thighs and knees on the CPG's angles. Speed and step le
 it: :func:`evaluate` reports them beside the score. Held-out scenarios (:func:`held_out`) come
 from another seed stream than any generation's.
 
-evosax (with flax) is an optional extra: ``pip install "cpgjax[search]"``.
+It is the package's one gait search (it replaced a home-made cross-entropy loop, which had found
+the shipped open-loop gains and scored a gap from the CPG's own speed). evosax (with flax) is an
+optional extra: ``pip install "cpgjax[search]"``; :func:`with_parameters` and :data:`SPACE` need
+neither.
 """
 
 from __future__ import annotations
@@ -27,32 +30,98 @@ import functools
 import math
 from collections.abc import Callable
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
 from ..errors import CpgjaxError
+from ..network import time_scale
 from . import model, robustness
 from . import walker as W
-from .search import SPACE, with_parameters
+from .kinematics import step_length
 
 __all__ = [
     "FAMILIES",
     "FEEDBACK_SPACE",
+    "SPACE",
     "MissingExtra",
     "base_walker",
+    "cpg_speed",
     "evaluate",
     "held_out",
     "initial_mean",
     "score",
     "space",
+    "with_parameters",
 ]
 
 FAMILIES = ("hybrid", "vdp", "rayleigh")
 BASIS = "equal_total_damping"  # the robustness study's basis for the three families
 HELD_OUT_SEED = 2**30  # held-out scenario tables are drawn from seeds above this
-#: the feedback gains a controller's search adds to :data:`cpgjax.biped.search.SPACE`
+#: the searched parameters and their ranges: the stride period (s), the initial speed (m/s) and
+#: Gains fields
+SPACE = {
+    "period_s": (0.8, 1.6),
+    "speed": (0.5, 1.5),
+    "hip_kp": (100.0, 800.0),
+    "hip_kd": (5.0, 60.0),
+    "knee_kp": (50.0, 500.0),
+    "knee_kd": (2.0, 30.0),
+    "ankle_kp": (10.0, 200.0),
+    "ankle_kd": (0.5, 8.0),
+    "trunk_kp": (200.0, 1500.0),
+    "trunk_kd": (10.0, 150.0),
+    "lean": (-0.1, 0.25),
+    "balance_d": (0.0, 1.5),
+    "balance_v": (0.0, 0.8),
+    "ankle_scale": (0.0, 1.5),
+}
+
+
+def _check_space(names) -> None:
+    gains = {f.name for f in dataclasses.fields(W.Gains)}
+    unknown = [n for n in names if n not in ("period_s", "speed") and n not in gains]
+    if unknown:
+        raise ValueError(
+            f"with_parameters: unknown parameters {unknown}; use 'period_s', 'speed' or Gains fields {sorted(gains)}"
+        )
+
+
+def cpg_speed(walker: W.Walker) -> jax.Array:
+    """The speed (m/s) of the CPG's own gait: its double-support step length (the hip at its
+    initial extreme) twice per stride period."""
+    step = step_length(jnp.rad2deg(walker.cpg_state[..., 0, :]))
+    return 2 * step * walker.omega / (2 * math.pi)
+
+
+def with_parameters(base: W.Walker, values: dict[str, jax.Array]) -> W.Walker:
+    """A batch of copies of the unbatched ``base``, lane ``i`` with ``values[name][i]`` for each
+    name: ``"period_s"`` re-times the CPG (:func:`cpgjax.network.time_scale`), ``"speed"`` sets the
+    initial speed, the others replace :class:`~cpgjax.biped.walker.Gains` fields."""
+    _check_space(values)
+    n = len(next(iter(values.values())))
+    batch = base.broadcast(n)
+    gains = [k for k in values if k not in ("period_s", "speed")]
+    batch = eqx.tree_at(
+        lambda w: [getattr(w.gains, k) for k in gains],
+        batch,
+        [jnp.asarray(values[k], batch.omega.dtype) for k in gains],
+    )
+    if "speed" in values:
+        batch = eqx.tree_at(lambda w: w.speed, batch, jnp.asarray(values["speed"], batch.omega.dtype))
+    if "period_s" in values:
+        omega = 2 * math.pi / jnp.asarray(values["period_s"], batch.omega.dtype)
+        batch = eqx.tree_at(lambda w: (w.cpg, w.omega), batch, (time_scale(batch.cpg, omega / base.omega), omega))
+        if base.strike_states is not None:  # the re-timed cycle passes the same angles at scaled rates
+            factor = omega / base.omega
+            rates = jnp.stack([jnp.ones_like(factor), factor], axis=-1)[:, None, :, None]
+            batch = eqx.tree_at(lambda w: w.strike_states, batch, batch.strike_states * rates)
+    return batch
+
+
+#: the feedback gains a controller's search adds to :data:`SPACE`
 FEEDBACK_SPACE = {
     "reset": {"reset": (0.0, 1.0)},
     "entrain": {"entrain": (0.0, 6.0)},
@@ -81,7 +150,7 @@ def _evosax():
 
 
 def space(controller: str) -> dict[str, tuple[float, float]]:
-    """The searched box of ``controller``: :data:`cpgjax.biped.search.SPACE` and its feedback gains."""
+    """The searched box of ``controller``: :data:`SPACE` and its feedback gains."""
     if controller not in W.CONTROLLERS:
         raise ValueError(f"space: controller must be one of {sorted(W.CONTROLLERS)}, got {controller!r}")
     box = dict(SPACE)

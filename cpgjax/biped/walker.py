@@ -29,10 +29,13 @@ inside the same step (:data:`CONTROLLERS` names their combinations):
 
 * **(a) Phase reset** (``Gains.reset`` in [0, 1]): at each heel strike (a foot landing ahead of
   the other after at least ``AIRBORNE_S`` in the air) the CPG state moves that fraction of the
-  way to its heel-strike state: with ``reset_whole = 0`` the hip only (theta9 = +-A9 at rest,
-  eqs. 20-22: the extreme of its initial state, the knees left as they are); with
-  ``reset_whole = 1`` the whole network, to its limit-cycle state at that leg's heel strike
-  (:attr:`Walker.strike_states`).
+  way to its heel-strike state, the CPG's limit-cycle state at the phase where that leg's heel
+  strikes in the nominal open-loop walk (:attr:`Walker.strike_states`, at
+  :func:`nominal_strike_phases`: the feet land about 0.8 rad after the hip's extremes, behind
+  the targets): with ``reset_whole = 0`` the hip oscillator only (theta9 and its rate, the
+  knees left as they are); with ``reset_whole = 1`` the whole network. A touchdown more than
+  ``RESET_WINDOW_RAD`` from the CPG's phase for that leg's strike (a scuff of the swinging foot,
+  say) resets nothing.
 * **(b) Entrainment by estimated phase** (``Gains.entrain``, rad/s): a :mod:`cpgjax.phase`
   estimator trained on the biped's own open-loop walk (:mod:`cpgjax.biped.feedback`) reads the
   foot loads and leg a's thigh inclination every step; its phase ``phi_e`` forces the CPG, whose
@@ -42,9 +45,10 @@ inside the same step (:data:`CONTROLLERS` names their combinations):
 * **(c) Phase-dependent reflexes** (``Gains.reflex`` = 1): the stance leg's ankle and hip get
   torques from the trunk pitch error ``lean - pitch`` and the centre-of-mass velocity error
   ``reflex_speed - v_com`` (the ankle's weighted by ``sin`` of the stance leg's CPG phase, peak
-  at mid-stance); and the SIMBICON swing-foot placement is gated by the swing leg's CPG phase,
-  ``(1 - cos(pi s)) / 2`` over the swing's progress ``s`` in [0, 1) (none at lift-off, all at
-  heel strike).
+  at mid-stance); and the SIMBICON swing-foot placement is gated by the swing leg's CPG phase:
+  0 in stance, rising as ``(1 - cos(pi s / PLACEMENT_RAMP)) / 2`` over the first
+  ``PLACEMENT_RAMP`` of the swing's progress ``s`` in [0, 1), then 1 (a placement that ramped
+  over the whole swing, none at lift-off, made the reflex and closed controllers fall).
 
 Falls (trunk below half the standing height, pitch beyond 0.8 rad) and non-finite states set
 ``done``; a done lane freezes and never stops the batch.
@@ -86,6 +90,7 @@ __all__ = [
     "default_walker",
     "entrainment_clock",
     "gait_phase",
+    "nominal_strike_phases",
     "strike_states",
     "with_controller",
     "outcome",
@@ -102,6 +107,8 @@ CONTACT_N = 25.0  # a foot is on the ground above this touch load (5 % of body w
 AIRBORNE_S = 0.1  # a touchdown ends at least this long in the air
 ERROR_TAU_S = 0.5  # time constant of the filtered tracking error (recovery after a push)
 RECOVERY_FACTOR, RECOVERY_MARGIN_RAD = 1.2, 0.01  # back on the cycle: within 1.2 x pre-push error + 0.01 rad
+PLACEMENT_RAMP = 0.2  # the gated swing-foot placement reaches full strength at this fraction of the swing
+RESET_WINDOW_RAD = math.pi / 2  # the phase reset ignores touchdowns further than this from its phase
 HIP = 1  # the hip oscillator theta9 in the paper's CPG order (theta3, theta9, theta12)
 
 
@@ -115,8 +122,9 @@ class Gains(eqx.Module):
     ``reset`` (strength in [0, 1]) and ``reset_whole`` (0 hip only, 1 whole network);
     ``entrain`` (rad/s); ``reflex`` (0 or 1), its stance hip and ankle gains on the pitch error
     (N m/rad) and on the centre-of-mass velocity error (N m s/m) and its reference speed (m/s).
-    The PD and balance defaults are the final mean of the robust cross-entropy search of
-    :mod:`cpgjax.biped.search` (open loop), rounded; the feedback is off by default."""
+    The PD and balance defaults are the final mean, rounded, of a robust cross-entropy search (open
+    loop) that :mod:`cpgjax.biped.optimise`'s CMA-ES has since replaced; the feedback is off by
+    default."""
 
     hip_kp: Array = _array(414.0)
     hip_kd: Array = _array(47.0)
@@ -146,11 +154,11 @@ class Gains(eqx.Module):
 DEFAULT_CONTROLLER = "open"
 #: the controllers: their feedback fields of :class:`Gains` (the others keep their values)
 CONTROLLERS = {
-    "open": {"reset": 0.0, "entrain": 0.0, "reflex": 0.0},
-    "reset": {"reset": 1.0, "entrain": 0.0, "reflex": 0.0},
-    "entrain": {"reset": 0.0, "entrain": 2.0, "reflex": 0.0},
-    "reflex": {"reset": 0.0, "entrain": 0.0, "reflex": 1.0},
-    "closed": {"reset": 1.0, "entrain": 2.0, "reflex": 1.0},
+    "open": {"reset": 0.0, "reset_whole": 0.0, "entrain": 0.0, "reflex": 0.0},
+    "reset": {"reset": 1.0, "reset_whole": 1.0, "entrain": 0.0, "reflex": 0.0},
+    "entrain": {"reset": 0.0, "reset_whole": 0.0, "entrain": 2.0, "reflex": 0.0},
+    "reflex": {"reset": 0.0, "reset_whole": 0.0, "entrain": 0.0, "reflex": 1.0},
+    "closed": {"reset": 1.0, "reset_whole": 1.0, "entrain": 2.0, "reflex": 1.0},
 }
 
 
@@ -174,9 +182,9 @@ class Walker(eqx.Module):
     ``ankle`` Winter's ankle pattern in radians (one joint); ``cpg_state`` the CPG's initial state
     ``(2, n)``; ``speed`` the initial forward speed (m/s); ``qpos_error`` and ``qvel_error``
     ``(9,)`` are added to the initial joint positions and velocities (rad, m, per s);
-    ``strike_states`` ``(2, 2, n)``: the CPG's limit-cycle states at leg b's heel strike (phase
-    0) and at leg a's (phase pi), the targets of the whole-network phase reset
-    (:func:`strike_states`).
+    ``strike_states`` ``(2, 2, n)``: the CPG's limit-cycle states at leg a's and leg b's heel
+    strikes (:func:`strike_states` at :func:`nominal_strike_phases`), the targets of the phase
+    reset.
     """
 
     cpg: HybridNetwork | SwitchedNetwork
@@ -218,26 +226,59 @@ def default_walker(
 def _paper_strike_states(period_s: float, oscillator: str, basis: str) -> np.ndarray:
     omega = 2 * math.pi / period_s
     cpg = time_scale(convert_units(paper_cpg(1.0, oscillator, basis), "rad"), omega)
-    return np.asarray(strike_states(cpg, jnp.deg2rad(paper_initial_state()), omega))
+    return np.asarray(strike_states(cpg, jnp.deg2rad(paper_initial_state()), omega, nominal_strike_phases()))
 
 
-def strike_states(cpg, y0: Array, omega: float, cycles: int = 3, per_cycle: int = 1000) -> Array:
-    """The states ``(2, 2, n)`` of ``cpg``'s limit cycle at phase 0 (leg b's heel strike) and at
-    phase pi (leg a's): from ``y0`` after ``cycles`` periods ``2 pi / omega`` (the design's initial
-    state lies near, not on, the cycle), and where the gait phase crosses pi in the last period,
-    linearly interpolated between RK4 samples (``per_cycle`` steps a period)."""
+@functools.cache
+def nominal_strike_phases() -> tuple[float, float]:
+    """The CPG phases (rad, legs a and b) at which the nominal open-loop biped's heels strike:
+    the circular mean over the touchdowns after ``SETTLE_S`` of the shipped open-loop walk
+    (:func:`cpgjax.biped.feedback.recording`), a touchdown being a foot's load rising above
+    ``CONTACT_N`` after at least ``AIRBORNE_S`` below it."""
+    from .feedback import recording  # the recording is made by rolling this module's walker out
+
+    walk = recording()
+    t, loads, phase = walk["t"], walk["samples"][:, :2], walk["cpg_phase"]
+    dt = float(t[1] - t[0])
+    means = []
+    for leg in range(2):
+        on = loads[:, leg] > CONTACT_N
+        # samples since the foot was last loaded, before each sample
+        last_on = np.maximum.accumulate(np.where(on, np.arange(len(on)), -len(on)))
+        airborne = (np.arange(1, len(on)) - last_on[:-1]) * dt > AIRBORNE_S
+        k = np.flatnonzero(on[1:] & airborne) + 1
+        k = k[t[k] >= SETTLE_S]
+        if len(k) < 2:
+            raise ValueError(f"nominal_strike_phases: {len(k)} heel strikes of leg {'ab'[leg]} in the recording")
+        means.append(float(np.mod(np.angle(np.mean(np.exp(1j * phase[k]))), 2 * np.pi)))
+    return means[0], means[1]
+
+
+def strike_states(
+    cpg, y0: Array, omega: float, phases: tuple[float, float], cycles: int = 3, per_cycle: int = 1000
+) -> Array:
+    """The states ``(2, 2, n)`` of ``cpg``'s limit cycle at the gait phases ``phases`` (rad; legs
+    a's and b's heel strikes): from ``y0`` after ``cycles`` periods ``2 pi / omega`` (the design's
+    initial state lies near, not on, the cycle), where the gait phase crosses each in the last
+    period, linearly interpolated between RK4 samples (``per_cycle`` steps a period)."""
     period = 2 * math.pi / float(omega)
     n = cycles * per_cycle
     _, ys, _ = integrate_fixed(cpg, jnp.asarray(y0), t0=0.0, dt=period / per_cycle, n_steps=n, save_every=1)
     last = ys[-per_cycle - 1 :]
     phase = jax.vmap(lambda y: gait_phase(y, omega))(last)
-    i = jnp.argmax((phase[:-1] < jnp.pi) & (phase[1:] >= jnp.pi))
-    w = (jnp.pi - phase[i]) / (phase[i + 1] - phase[i])
-    return jnp.stack([last[-1], last[i] + w * (last[i + 1] - last[i])])
+
+    def at(target):
+        ahead = jnp.mod(phase - target, 2 * jnp.pi)  # phase past the target, in [0, 2 pi)
+        i = jnp.argmax(ahead[1:] < ahead[:-1])  # the step in which it crosses the target
+        w = (2 * jnp.pi - ahead[i]) / (2 * jnp.pi - ahead[i] + ahead[i + 1])
+        return last[i] + w * (last[i + 1] - last[i])
+
+    return jnp.stack([at(p) for p in phases])
 
 
 def with_controller(walker: Walker, controller: str) -> Walker:
-    """``walker`` (one or a batch) with the feedback fields of :data:`CONTROLLERS` ``[controller]``."""
+    """``walker`` (one or a batch) with the feedback fields of :data:`CONTROLLERS` ``[controller]``
+    (the phase reset needs ``walker.strike_states``, which :func:`default_walker` sets)."""
     if controller not in CONTROLLERS:
         raise ValueError(f"with_controller: controller must be one of {sorted(CONTROLLERS)}, got {controller!r}")
     fields = CONTROLLERS[controller]
@@ -308,11 +349,12 @@ def _leg_phases(phase: Array) -> Array:
 
 def placement_gate(phase: Array) -> Array:
     """The swing-foot placement's gate per leg ``(2,)`` at CPG phase ``phase``: over a leg's swing
-    (its phase in ``[pi, 2 pi)``, progress ``s = phase / pi - 1``) ``(1 - cos(pi s)) / 2``, 0 in
-    stance."""
+    (its phase in ``[pi, 2 pi)``, progress ``s = phase / pi - 1``) ``(1 - cos(pi s /
+    PLACEMENT_RAMP)) / 2`` until ``s = PLACEMENT_RAMP``, then 1; 0 in stance."""
     leg = _leg_phases(phase)
     progress = leg / jnp.pi - 1
-    return jnp.where(leg >= jnp.pi, (1 - jnp.cos(jnp.pi * progress)) / 2, 0.0)
+    ramp = (1 - jnp.cos(jnp.pi * jnp.minimum(progress / PLACEMENT_RAMP, 1.0))) / 2
+    return jnp.where(leg >= jnp.pi, ramp, 0.0)
 
 
 def reflex_torques(walker: Walker, goal: Targets, data: mjx.Data, com_velocity: Array) -> tuple[Array, Array]:
@@ -475,14 +517,6 @@ def _wrap(angle: Array) -> Array:
     return jnp.mod(angle + jnp.pi, 2 * jnp.pi) - jnp.pi
 
 
-def _touchdown_state(walker: Walker, cpg: Array, leg_b: Array) -> Array:
-    """The CPG state of a heel strike (the phase reset): the hip at its design extreme at rest
-    (+A9 at leg b's, -A9 at leg a's), the knees and all rates unchanged."""
-    amplitude = jnp.abs(walker.cpg_state[0, HIP])
-    hip = jnp.where(leg_b, amplitude, -amplitude)
-    return cpg.at[0, HIP].set(hip).at[1, HIP].set(0.0)
-
-
 def entrainment_clock(walker: Walker, phase: Array, estimated_phase: Array, ready: Array | bool = True) -> Array:
     """The rate of the CPG's clock under entrainment (b): ``1 + entrain / omega sin(phi_e - phi)``
     at CPG phase ``phi`` and estimated phase ``phi_e`` (1 while the estimator is not ``ready``)."""
@@ -524,11 +558,14 @@ def step(
     # a heel strike: a foot lands ahead of the other one (a swinging foot's scuffs land behind)
     ankle_x = new.xpos[layout()["foot"], 0]
     strike = touchdown & (ankle_x > ankle_x[::-1])
-    # (a) phase reset: a fraction g.reset of the way to the heel strike's state
-    reset_to = _touchdown_state(walker, cpg, strike[1])
+    # (a) phase reset: a fraction g.reset of the way to the heel strike's state (the hip's or all),
+    # at a heel strike within RESET_WINDOW_RAD of the CPG's phase for it (not at a scuff in swing)
     if walker.strike_states is not None:
-        reset_to = jnp.where(g.reset_whole > 0, walker.strike_states[jnp.where(strike[1], 0, 1)], reset_to)
-    cpg = jnp.where(strike[0] | strike[1], cpg + g.reset * (reset_to - cpg), cpg)
+        goal_state = walker.strike_states[strike[1].astype(int)]
+        reset_to = jnp.where(g.reset_whole > 0, goal_state, cpg.at[:, HIP].set(goal_state[:, HIP]))
+        expected = jnp.abs(_wrap(gait_phase(cpg, walker.omega) - gait_phase(goal_state, walker.omega)))
+        resets = (strike[0] | strike[1]) & (expected < RESET_WINDOW_RAD)
+        cpg = jnp.where(resets, cpg + g.reset * (reset_to - cpg), cpg)
 
     measuring = t >= SETTLE_S
     leg = jnp.where(strike[1], 1, 0)

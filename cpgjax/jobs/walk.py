@@ -2,8 +2,8 @@
 
 Rolls out :func:`cpgjax.biped.walker.default_walker` (the paper's CPG in radians at a 1.375 s
 stride, the searched gains) under ``controller`` (:data:`cpgjax.biped.walker.CONTROLLERS`: open
-loop, or with the CPG's sensory feedback) for ``duration_s`` seconds of simulated time, or first runs the
-cross-entropy search (:mod:`cpgjax.biped.search`) and walks its mean. Writes ``DIR/walk.csv``
+loop, or with the CPG's sensory feedback) for ``duration_s`` seconds of simulated time
+(``cpgjax search`` finds other gains). Writes ``DIR/walk.csv``
 (time, trunk position and pitch, joint angles, CPG angles, foot loads), a stick diagram like the
 paper's Fig. 10, the joint angles against the CPG's targets, and ``DIR/summary.json`` with
 ``fell``, ``duration_s``, ``distance_m``, ``step_length_m``, ``speed_m_s`` and more (README).
@@ -19,7 +19,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from ..biped import feedback, kinematics, model, search, walker
+from ..biped import feedback, kinematics, model, optimise, walker
 from ..errors import UsageError
 from ..plot.walk import figures
 from ..presets import PAPER_NAMES
@@ -42,26 +42,16 @@ class Walk:
     points: dict  # skeleton -> (T, 2) m
 
 
-def compute(
-    duration_s: float = 30.0, *, controller: str | None = None, search_iterations: int = 0, seed: int = 0
-) -> Walk:
+def compute(duration_s: float = 30.0, *, controller: str | None = None) -> Walk:
     """The nominal walk (module docstring) under ``controller`` (:data:`cpgjax.biped.walker.CONTROLLERS`;
-    default :data:`cpgjax.biped.walker.DEFAULT_CONTROLLER`); ``search_iterations > 0`` walks the
-    mean of a fresh cross-entropy search of that length."""
+    default :data:`cpgjax.biped.walker.DEFAULT_CONTROLLER`)."""
     controller = walker.DEFAULT_CONTROLLER if controller is None else controller
     if controller not in walker.CONTROLLERS:
         raise UsageError(f"walk: controller must be one of {', '.join(walker.CONTROLLERS)}, got {controller!r}")
     if not duration_s > walker.SETTLE_S:
         raise UsageError(f"walk: duration_s must be > {walker.SETTLE_S} s, got {duration_s}")
-    if search_iterations < 0:
-        raise UsageError(f"walk: search_iterations must be >= 0, got {search_iterations}")
     mx = model.put_model()
-    base = walker.default_walker()
-    found = None
-    if search_iterations:
-        found = search.search(mx, base, iterations=search_iterations, seed=seed)
-        base = jax.tree.map(lambda x: x[0], search.with_parameters(base, {k: [v] for k, v in found.mean.items()}))
-    base = walker.with_controller(base, controller)
+    base = walker.with_controller(walker.default_walker(), controller)
     estimator = feedback.estimator() if float(base.gains.entrain) > 0 else None
     n_steps = SAVE_EVERY * round(duration_s / float(mx.opt.timestep) / SAVE_EVERY)
     t0 = time.perf_counter()
@@ -83,7 +73,7 @@ def compute(
         "steps": int(state.steps),
         "cadence_steps_per_min": 60 * int(state.steps) / walked if walked > 0 else None,
         "stride_period_s": float(2 * np.pi / base.omega),
-        "cpg_speed_m_s": float(search.cpg_speed(base)),
+        "cpg_speed_m_s": float(optimise.cpg_speed(base)),
         "cpg_step_length_m": float(kinematics.step_length(np.rad2deg(np.asarray(base.cpg_state[0])))),
         "paper_step_length_m": PAPER_STEP_LENGTH_M,
         "tracking_error_rad": out["tracking_error_rad"],
@@ -93,8 +83,6 @@ def compute(
         "rollout_s": rollout_s,
         "machine": machine_info(),
     }
-    if found is not None:
-        summary["search"] = {"mean": found.mean, "best": found.best, "history": found.history}
     return Walk(
         summary=summary,
         t=np.asarray(trace.t),
@@ -131,6 +119,6 @@ def run(out: str | Path = "cpgjax-walk", **kwargs) -> dict:
 
 def main(args) -> dict:
     """``cpgjax walk``: the summary's headline keys."""
-    summary = run(args.out, duration_s=args.duration, controller=args.controller, search_iterations=args.search)
+    summary = run(args.out, duration_s=args.duration, controller=args.controller)
     keys = ("controller", "fell", "duration_s", "distance_m", "step_length_m", "speed_m_s", "runtime_s")
     return {k: summary[k] for k in keys}
