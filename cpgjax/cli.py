@@ -74,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="subjects: also fit each subject's population network (the mean of the others) and score it on the"
         " one left out; strides (c3d data): k-fold over each trial's strides; beside the in-sample errors",
     )
+    fit.add_argument(
+        "--across",
+        choices=("speed",),
+        help="speed: per subject, one network whose parameters are linear in walking speed, scored"
+        " leave-one-speed-out beside the per-speed fits and Fourier-coefficient interpolation",
+    )
     fit.add_argument("--out", default="cpgjax-fit", help="output folder (default: %(default)s)")
     ph = sub.add_parser(
         "phase", help="online gait-phase estimation from cyclic sensors (without --data: a built-in synthetic walk)"

@@ -34,6 +34,7 @@ import numpy as np
 from jax.sharding import Mesh
 
 from .. import fit as F
+from .. import modulation as MOD
 from ..errors import CpgjaxError, UsageError
 from ..gait import (
     GaitCycle,
@@ -56,6 +57,9 @@ RESULTS = "results.csv"
 FAILED = ("DESIGN_FAILED", "NON_FINITE", "NO_STABLE_CYCLE")
 #: Out-of-sample checks of ``--validate``.
 VALIDATIONS = ("subjects", "strides")
+#: What ``--across`` fits one modulated network across.
+ACROSS = ("speed",)
+ACROSS_RESULTS = "across_speed.csv"
 #: The joints the paper's CPG reads out: gait data's hip and knee, or its own oscillators.
 PAPER_JOINTS = ("hip", "knee", "theta3", "theta9", "theta12")
 
@@ -558,9 +562,10 @@ def check_joints(targets: list, joints: Sequence[str] | None, model: str) -> Non
             )
 
 
-def settings(data, fmt, model, joints, unit, config: F.FitConfig, validate=None, side="R") -> dict:
+def settings(data, fmt, model, joints, unit, config: F.FitConfig, validate=None, side="R", across=None) -> dict:
     """What ``config.json`` records: everything that changes a target's row."""
-    return {
+    extra = {} if across is None else {"across": across, "degree": MOD_DEGREE}
+    return extra | {
         "validate": validate,
         "side": side,
         "data": None if data is None else str(Path(data).resolve()),
@@ -584,6 +589,7 @@ def run(
     batch_size: int = 256,
     steps: int | None = None,
     validate: str | None = None,
+    across: str | None = None,
     progress: bool = True,
     mesh: Mesh | None = None,
 ) -> dict:
@@ -591,7 +597,10 @@ def run(
     ``validate``: ``"subjects"`` also fits, for each target, a population network to the mean of
     the other subjects and scores it on the one left out; ``"strides"`` fits the mean of some of
     a target's strides and scores it on the others (k-fold; :func:`validation_pairs`,
-    :func:`score_validation`, ``summary["validation"]``).
+    :func:`score_validation`, ``summary["validation"]``). ``across``: ``"speed"`` fits, per
+    subject, one speed-modulated network (:mod:`cpgjax.modulation`) and scores it
+    leave-one-speed-out beside the per-speed fits and Fourier-coefficient interpolation
+    (:func:`across_speed`, ``summary["across_speed"]``).
     With ``mesh`` (:func:`cpgjax.sharding.batch_mesh`), the batch fits are split over its devices.
     Raises :class:`~cpgjax.errors.UsageError` for bad settings (before anything is fitted) and
     :class:`FitJobError` when every target failed."""
@@ -610,6 +619,15 @@ def run(
         tasks = [(model, targets, joints)]
     config = F.FitConfig() if steps is None else F.FitConfig(steps=steps, chunks=10 if steps % 10 == 0 else 1)
     pairs = None
+    subjects = None
+    if across is not None:
+        if across not in ACROSS:
+            raise UsageError(f"fit: --across must be one of {ACROSS}, got {across!r}")
+        if data is None or validate is not None:
+            raise UsageError(
+                "fit: --across speed needs --data (each subject's trials at several speeds), no --validate"
+            )
+        subjects = speed_groups(targets)
     if validate is not None:
         if validate not in VALIDATIONS:
             raise UsageError(f"fit: --validate must be one of {VALIDATIONS}, got {validate!r}")
@@ -619,13 +637,16 @@ def run(
         pairs = validation_pairs(validate, targets, used, config.samples)
         tasks.append((model, [p["training"] for p in pairs], tuple(used)))
     out.mkdir(parents=True, exist_ok=True)
-    check_config(out, settings(data, fmt, model, joints, unit, config, validate, side), "fit")
+    check_config(out, settings(data, fmt, model, joints, unit, config, validate, side, across), "fit")
     for name, targets, task_joints in tasks:
         fit_task(out, name, targets, task_joints, config=config, batch_size=batch_size, progress=progress, mesh=mesh)
     fits = {name: _load_fits(out, name) for name in dict.fromkeys(task[0] for task in tasks)}
     summary = summarise(out, tasks, fits, config)
     if pairs is not None:
         summary["validation"] = score_validation(validate, model, pairs, fits[model], config.samples)
+    if subjects is not None:
+        used = joints or _default_joints(model, targets)
+        summary["across_speed"] = across_speed(out, model, subjects, used, config, batch_size, progress)
     transient = None
     if data is None:
         summary["modulation"] = modulation(fits["extended"], config)
@@ -661,9 +682,118 @@ def main(args) -> dict:
         batch_size=args.batch_size,
         steps=args.steps,
         validate=args.validate,
+        across=args.across,
         mesh=mesh_from_args(args),
     )
     brief = {k: summary[k] for k in ("targets", "status_counts", "wall_time_s")}
     if "validation" in summary:
         brief["validation_median"] = summary["validation"]["median"]
+    if "across_speed" in summary:
+        brief["across_speed_median"] = summary["across_speed"]["median"]
     return brief
+
+
+#: The polynomial degree in speed of ``--across speed`` (a line: three training speeds per fold).
+MOD_DEGREE = 1
+
+
+def speed_groups(targets: list) -> dict[str, list]:
+    """The targets by subject (``meta["subject"]``) for ``--across speed``, each sorted by speed;
+    a usage error names a target without a speed, a subject with fewer than 3 or repeated speeds."""
+    groups: dict[str, list] = {}
+    for t in targets:
+        groups.setdefault(_subject(t), []).append(t)
+    for subject, group in groups.items():
+        try:
+            MOD._check_speeds(subject, group, MOD_DEGREE)
+        except ValueError as err:
+            raise UsageError(f"fit: --across speed: {err}") from None
+        group.sort(key=lambda t: float(t.meta["speed_mps"]))
+    return groups
+
+
+def _save_modulated(path: Path, result: MOD.SpeedFit) -> None:
+    model = result.model
+    arrays = {"speeds": result.speeds, "rms_deg": result.rms_deg, "names": np.asarray(result.names)}
+    if model is not None:
+        arrays |= {f"coef.{k}": np.asarray(v) for k, v in model.coefficients.items()}
+        arrays |= {"y0": np.asarray(model.y0), "center": np.asarray(model.center), "half_range": model.half_range}
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def across_speed(
+    out: Path, model: str, subjects: dict[str, list], joints, config: F.FitConfig, batch_size: int, progress: bool
+) -> dict:
+    """``--across speed``: per subject, the speed-modulated network fitted on all its speeds and on
+    all but each one (:func:`cpgjax.modulation.leave_one_speed_out`), one row per (subject,
+    left-out speed, joint) in ``DIR/across_speed.csv`` beside the subject's per-speed fit at that
+    speed (in-sample, from ``results.csv``) and the Fourier-coefficient interpolation
+    (out-of-sample, the baseline). Subjects already in the table are skipped (resume); each batch
+    of subjects is written when it finishes. Returns the summary's ``across_speed`` entry: the
+    medians over subjects, left-out speeds and joints (rows where both the model and the baseline
+    have a value; the in-sample columns over those of them that have one), by joint and by
+    interpolation/extrapolation, and whether the target (the model's median at most the
+    baseline's) is met, also with every left-out speed where the model has no cycle counted as
+    worse than any baseline (``*_failures_as_worst``, medians over all rows)."""
+    path = out / ACROSS_RESULTS
+    (out / "fits").mkdir(parents=True, exist_ok=True)
+    done = {}
+    if path.exists():
+        with path.open(newline="") as f:
+            for row in csv.DictReader(f):
+                done.setdefault(row["subject"], []).append(row)
+    own = _finished(out / RESULTS)
+    todo = [s for s in subjects if s not in done]
+    per_batch = max(1, batch_size // 5)  # a subject of S speeds is S + 1 lanes
+    for start in range(0, len(todo), per_batch):
+        batch = {s: subjects[s] for s in todo[start : start + per_batch]}
+        update, close = _progress(f"speed-modulated {model}: {', '.join(batch)}", progress)
+        full, rows = MOD.leave_one_speed_out(batch, joints=joints, model=model, degree=MOD_DEGREE, config=config,
+                                             progress=update)  # fmt: skip
+        close()
+        for subject, result in full.items():
+            _save_modulated(out / "fits" / f"modulated_{model}_{subject}.npz", result)
+        for row in rows:
+            fitted = own.get((model, row["left_out"]), {})
+            ok = fitted.get("status") not in (None, *FAILED)
+            row["per_speed_fit_rms_deg"] = _float(fitted.get(f"rms_{row['joint']}_deg")) if ok else math.nan
+        _append(path, rows)
+    with path.open(newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["subject"] in subjects]
+    keys = ("modulated_rms_deg", "fourier_interpolation_rms_deg", "per_speed_fit_rms_deg",
+            "modulated_all_speeds_rms_deg", "fourier_truncation_rms_deg")  # fmt: skip
+
+    def medians(selected):
+        both = [r for r in selected if all(np.isfinite(_float(r[k])) for k in keys[:2])]
+        out = {k: float(np.nanmedian([_float(r[k]) for r in both])) if both else math.nan for k in keys}
+        # a left-out speed where the model has no cycle counted as a loss against the baseline
+        worst = [_float(r[keys[0]]) if np.isfinite(_float(r[keys[0]])) else math.inf for r in selected]
+        return out | {
+            "rows": len(both),
+            "rows_without_model_cycle": len(selected) - len(both),
+            "modulated_rms_deg_failures_as_worst": float(np.median(worst)) if selected else math.nan,
+        }
+
+    median = medians(rows)
+    return {
+        "model": model,
+        "degree": MOD_DEGREE,
+        "joints": list(joints),
+        "table": ACROSS_RESULTS,
+        "median": median,
+        "median_by_joint": {j: medians([r for r in rows if r["joint"] == j]) for j in joints},
+        "median_by_kind": {k: medians([r for r in rows if r["kind"] == k]) for k in ("interpolation", "extrapolation")},
+        "target_met": bool(median["modulated_rms_deg"] <= median["fourier_interpolation_rms_deg"]),
+        "target_met_failures_as_worst": bool(
+            median["modulated_rms_deg_failures_as_worst"] <= float(np.median([_float(r[keys[1]]) for r in rows]))
+        ),
+        "failed": [
+            {"subject": r["subject"], "left_out": r["left_out"], "joint": r["joint"], "reason": r["reason"]}
+            for r in rows
+            if not np.isfinite(_float(r["modulated_rms_deg"]))
+        ],
+        "in_sample": ["modulated_all_speeds_rms_deg", "per_speed_fit_rms_deg", "fourier_truncation_rms_deg"],
+        "out_of_sample": ["modulated_rms_deg", "fourier_interpolation_rms_deg"],
+    }
