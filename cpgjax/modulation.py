@@ -11,7 +11,7 @@ and the coefficients ``c_d`` are fitted jointly over one subject's speeds, the l
 :mod:`cpgjax.fit` summed over them (each speed its own phase alignment, its own free state
 ``y0_s`` on its cycle, the same periodicity and period penalties). :meth:`SpeedModulated.network_at`
 gives the ordinary network, a start state and the period at any speed, as
-:func:`cpgjax.network.retune` users expect: interpolation between the fitted speeds,
+:func:`cpgjax.design.retune` users expect: interpolation between the fitted speeds,
 extrapolation beyond them.
 
 Scored leave-one-speed-out (:func:`leave_one_speed_out`): the model fitted on all of a subject's
