@@ -117,11 +117,12 @@ def score(stream: SensorStream, trained, heel_strikes) -> dict:
     return row
 
 
-ABLATION = (
-    ("paper: regression stats, white R", "regression", False, False),
-    ("+ stats against the reference", "reference", False, False),
-    ("+ colored-noise R", "reference", True, False),
-    ("+ heel strikes fused", "reference", True, True),
+ABLATION = (  # label, statistics, colored R, heel strikes, q
+    ("paper: regression stats, white R", "regression", False, False, 0.3),
+    ("+ stats against the reference", "reference", False, False, 0.3),
+    ("+ colored-noise R", "reference", True, False, 0.3),
+    ("+ heel strikes fused", "reference", True, True, 0.3),
+    ("+ q = 0.1 (chosen on training parts)", "reference", True, True, 0.1),
 )
 
 
@@ -129,19 +130,20 @@ def ablation(trained) -> dict:
     """The Kalman fusion's error on the test part as each change is added (no retraining: the
     sensor models and calibrations are the trained ones; the statistics and the heel-strike
     sensor are switched): the paper's Sigma_2 by regression along cycles taken as white noise,
-    then Sigma_2 against the training reference, then the colored-noise SD, then the heel strikes."""
+    then Sigma_2 against the training reference, then the colored-noise SD, then the heel strikes,
+    all at the earlier q = 0.3; then the trained fusion's q (``fusion.TRAINED_Q``)."""
     train, test, est, training = trained
     after = float(test.t[0] + SETTLE_STRIDES * training.period_s)
     reference = test.reference_phase()
     samples = test.array(est.names)
     out = {}
-    for label, stats, colored, strikes in ABLATION:
+    for label, stats, colored, strikes, q in ABLATION:
         try:
             s = phase_statistics(train.t, training.phases) if stats == "regression" else training.statistics
         except ValueError as err:
             out[label] = {"error": str(err)}
             continue
-        e = dataclasses.replace(est, fusion=kalman_from_statistics(s, colored=colored))
+        e = dataclasses.replace(est, fusion=kalman_from_statistics(s, q=q, colored=colored))
         if not strikes:
             e = dataclasses.replace(e, strike=None, strike_channel=-1)
         phase = np.asarray(estimate(e, test.t, samples).phase)

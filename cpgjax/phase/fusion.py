@@ -461,9 +461,18 @@ def confidence_weights(sigma: ArrayLike) -> np.ndarray:
     return inverse / inverse.sum()
 
 
-def kalman_from_statistics(stats: PhaseStatistics, *, q=0.3, colored: bool = True) -> KalmanFusion:
-    """A :class:`KalmanFusion` with ``sigma`` from ``stats`` and ``omega0`` the median of its
-    per-sensor frequencies (robust to one outlying sensor among three or more).
+#: the trained Kalman fusion's process noise (rad^2/s^3): of 0.03, 0.1, 0.3, 1, 3 and 10, the one
+#: with the smallest mean fused RMS error on the training parts (first 30 %) of the five PhysioNet
+#: insole walks, 2.47 % of the stride against 2.58 % for 0.3 (their test parts played no part)
+TRAINED_Q = 0.1
+
+
+def kalman_from_statistics(stats: PhaseStatistics, *, q=TRAINED_Q, colored: bool = True) -> KalmanFusion:
+    """A :class:`KalmanFusion` with ``sigma`` from ``stats``, ``omega0`` the median of its
+    per-sensor frequencies (robust to one outlying sensor among three or more) and process noise
+    ``q`` (:data:`TRAINED_Q` by default: ``omega`` moves by ``sqrt(0.1 * 1.1) = 0.33`` rad/s in a
+    1.1 s stride, enough for the 1.3-1.6x strides of a turn, since each heel strike and every
+    sensor sample also corrects the phase).
 
     ``colored``: a sensor's phase error is not white; it is correlated over ``tau``
     (``stats.correlation_s``, about 0.1 s on real forces: a tenth of a stride), so ``n`` samples
