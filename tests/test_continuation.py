@@ -80,6 +80,7 @@ def hopf_branches():
         return branch, alone, single, cycle
 
 
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_hopf_normal_form_radius_period_and_multipliers(hopf_branches, x64):
     branch, *_ = hopf_branches
     for lane, omega in enumerate((2.0, 3.0)):
@@ -101,6 +102,7 @@ def test_hopf_normal_form_radius_period_and_multipliers(hopf_branches, x64):
     assert np.all(np.asarray(branch.status[0, n:]) == ct.BranchStatus.UNUSED)
 
 
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_batched_branch_matches_one_branch(hopf_branches, x64):
     branch, alone, *_ = hopf_branches
     n = int(alone.count)
@@ -157,6 +159,7 @@ def test_parameter_paths():
     assert ct.select_parameter(MU) == (MU,)
 
 
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_bad_arguments_are_named(hopf_branches, x64):
     _, alone, system, cycle = hopf_branches
     with pytest.raises(ValueError, match="params.nu"):

@@ -136,6 +136,7 @@ def test_switched_cpg_multipliers_include_the_saltation(x64):
     assert np.abs(np.asarray(jump)[1]).max() > 1.0  # deg/s^2
 
 
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_no_cycle_status_and_error():
     damped = _linear_field(0.5)
     with pytest.raises(lc.LimitCycleError, match="NO_OSCILLATION"):

@@ -469,6 +469,7 @@ def test_mixed_edges_are_checked():
         HybridNetwork(**_kwargs(), mixed=((0, 1, 2),), c_mixed=jnp.zeros(2))
 
 
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_time_scale_runs_the_same_cycle_faster(x64):
     net = cpgjax.paper_cpg()
     y0 = np.asarray(cpgjax.paper_initial_state())

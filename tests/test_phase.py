@@ -229,6 +229,7 @@ def trained():
 
 
 @pytest.mark.xdist_group("trained")  # one worker trains the estimator
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_estimator_tracks_the_phase(trained):
     est, training = trained
     assert training.strides >= 20
@@ -245,6 +246,7 @@ def test_estimator_tracks_the_phase(trained):
 
 
 @pytest.mark.xdist_group("trained")  # one worker trains the estimator
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_estimator_online_updates_equal_the_recording_run_and_vmap(trained):
     est, _ = trained
     t, signals, _, _ = walk(3.0, 100.0, seed=2)
@@ -272,6 +274,7 @@ def test_estimator_online_updates_equal_the_recording_run_and_vmap(trained):
 
 
 @pytest.mark.xdist_group("trained")  # one worker trains the estimator
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_estimator_irregular_sampling_and_dropouts(trained):
     est, _ = trained
     t, signals, _, true = walk(20.0, 100.0, seed=6, jitter=0.5)
@@ -319,6 +322,7 @@ def test_reference_phase_and_templates():
 
 
 @pytest.mark.xdist_group("trained")  # one worker trains the estimator
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_estimator_errors(trained):
     est, _ = trained
     with pytest.raises(ValueError, match=r"shape \(2,\); expected \(3,\)"):

@@ -38,6 +38,7 @@ def walk_files(tmp_path_factory):
     return stream, write_stream_csv(stream, folder / "walk.csv"), write_events_csv(stream.events, folder / "events.csv")
 
 
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_phase_job_on_a_csv_stream(walk_files, tmp_path, capsys):
     stream, data, events = walk_files
     out = tmp_path / "out"

@@ -10,7 +10,7 @@ import cpgjax as cj
 from cpgjax import biped, cli
 from cpgjax.presets import PAPER_NAMES, TABLE_1, TABLE_2
 
-pytestmark = pytest.mark.xdist_group("reproduce")  # one worker runs the module's reproduction
+pytestmark = [pytest.mark.xdist_group("reproduce"), pytest.mark.slow]  # one worker runs the reproduction
 
 
 @pytest.fixture(scope="module")

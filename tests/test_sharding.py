@@ -92,6 +92,7 @@ def assert_trees_close(a, b, rtol=1e-5, atol=1e-6):
 
 
 @pytest.mark.xdist_group("oscillators")  # one worker finds their cycles
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_sharded_limit_cycles_and_recovery_equal_the_single_device_run(mesh, oscillators):
     systems, find = oscillators
     alone, split = find(None), find(mesh)
@@ -114,6 +115,7 @@ def test_sharded_limit_cycles_and_recovery_equal_the_single_device_run(mesh, osc
 
 
 @pytest.mark.xdist_group("fit_batch")  # with test_fit's batch test: its one-device compile
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_sharded_batch_fit_equals_the_single_device_fit(mesh):
     from test_fit import SMALL, sine_target
 
@@ -147,6 +149,7 @@ def _free_port() -> int:
 
 
 @pytest.mark.xdist_group("oscillators")  # one worker finds their cycles
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_two_processes_with_four_devices_each_equal_one_process(tmp_path, oscillators):
     """jax.distributed on CPU: two processes, one mesh of their 8 devices, the same result."""
     systems, find = oscillators

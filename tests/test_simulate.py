@@ -42,6 +42,7 @@ def test_linear_network_matches_closed_form(x64):
     assert np.max(np.abs(np.asarray(run.theta[:, 0]) - exact)) < 1e-7
 
 
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_adaptive_switched_batch_of_10000_all_succeed(net, cycle_states):
     """The issue's robustness requirement: 10,000 states drawn around the cycle, adaptive steps."""
     rng = np.random.default_rng(1)
@@ -162,6 +163,7 @@ def test_network_step_embeds_in_a_scan(net, cycle_states):
 
 
 @pytest.mark.parametrize("solver", ["tsit5", "rk4"])
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_batch_equals_python_loop(net, cycle_states, solver):
     y0 = cycle_states[::50]
     kwargs = dict(t1=2 * T, ts=np.linspace(0, 2 * T, 9), solver=solver, dt0=T / 100 if solver == "rk4" else None)
@@ -183,6 +185,7 @@ def test_rk4_batch_when_many_lanes_switch_in_the_same_step(net, cycle_states):
 
 
 @pytest.mark.parametrize("solver", ["tsit5", "rk4"])
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_batch_of_parameter_sets(solver):
     """A leading axis on the network's parameters: one network per lane, states shared or not."""
     spec = cj.paper_cpg_spec()
@@ -217,6 +220,7 @@ def test_diverging_lane_is_flagged_and_spares_the_others(solver):
         cj.simulate(unstable, y0[0], **kwargs)
 
 
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_out_of_steps_and_switch_limit_are_reported(net, cycle_states):
     y0 = cycle_states[:3]
     run = cj.simulate(net, y0, t1=10 * T, max_steps=20)
@@ -245,6 +249,7 @@ def test_dtypes(net):
         assert cj.simulate(net, y0, t1=T, solver="rk4", dt0=T / 50, dtype="float64").ys.dtype == jnp.float64
 
 
+@pytest.mark.slow  # fast tier: under 5 min on the 2-core CI machine
 def test_jit_and_vmap_of_simulate(net, cycle_states):
     f = jax.jit(lambda y: cj.simulate(net, y, t1=T, throw=False).ys)
     g = jax.vmap(lambda y: cj.simulate(net, y, t1=T, solver="rk4", dt0=T / 100, throw=False).ys)
