@@ -37,7 +37,6 @@ import numpy as np
 from jax.sharding import Mesh
 
 from ..errors import CpgjaxError
-from ..network import time_scale
 from . import model, robustness
 from . import walker as W
 from .kinematics import step_length
@@ -113,11 +112,7 @@ def with_parameters(base: W.Walker, values: dict[str, jax.Array]) -> W.Walker:
         batch = eqx.tree_at(lambda w: w.speed, batch, jnp.asarray(values["speed"], batch.omega.dtype))
     if "period_s" in values:
         omega = 2 * math.pi / jnp.asarray(values["period_s"], batch.omega.dtype)
-        batch = eqx.tree_at(lambda w: (w.cpg, w.omega), batch, (time_scale(batch.cpg, omega / base.omega), omega))
-        if base.strike_states is not None:  # the re-timed cycle passes the same angles at scaled rates
-            factor = omega / base.omega
-            rates = jnp.stack([jnp.ones_like(factor), factor], axis=-1)[:, None, :, None]
-            batch = eqx.tree_at(lambda w: w.strike_states, batch, batch.strike_states * rates)
+        batch = W.retimed(batch, omega / base.omega)
     return batch
 
 

@@ -16,9 +16,8 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..network import time_scale
 from .model import BodyVariation
-from .walker import Push, Walker
+from .walker import Push, Walker, retimed
 
 __all__ = ["COLUMNS", "GAINS", "Randomisation", "sample", "walkers", "wilson"]
 
@@ -134,15 +133,10 @@ def walkers(base: Walker, table: dict[str, np.ndarray], randomisation: Randomisa
         after=jnp.full(n, r.after_s, dtype),
     )
     qpos, qvel = _initial_errors(table["qvel_seed"], r)
-    if batch.strike_states is not None:  # the re-timed cycle passes the same angles at scaled rates
-        rates = jnp.stack([jnp.ones_like(factor), factor], axis=-1)[:, None, :, None]
-        batch = eqx.tree_at(lambda w: w.strike_states, batch, batch.strike_states * rates)
     return eqx.tree_at(
-        lambda w: (w.cpg, w.omega, w.gains, w.body, w.push, w.qpos_error, w.qvel_error),
-        batch,
+        lambda w: (w.gains, w.body, w.push, w.qpos_error, w.qvel_error),
+        retimed(batch, factor),
         (
-            time_scale(batch.cpg, factor),
-            batch.omega * factor,
             gains,
             body,
             push,

@@ -91,6 +91,7 @@ __all__ = [
     "entrainment_clock",
     "gait_phase",
     "nominal_strike_phases",
+    "retimed",
     "strike_states",
     "with_controller",
     "outcome",
@@ -234,7 +235,9 @@ def nominal_strike_phases() -> tuple[float, float]:
     """The CPG phases (rad, legs a and b) at which the nominal open-loop biped's heels strike:
     the circular mean over the touchdowns after ``SETTLE_S`` of the shipped open-loop walk
     (:func:`cpgjax.biped.feedback.recording`), a touchdown being a foot's load rising above
-    ``CONTACT_N`` after at least ``AIRBORNE_S`` below it."""
+    ``CONTACT_N`` after at least ``AIRBORNE_S`` below it: the rule by which :func:`step` sees a
+    touchdown and fires the reset, rather than :func:`cpgjax.gait.detect_heel_strikes`, whose
+    range-relative threshold and minimum stance would place the strikes elsewhere."""
     from .feedback import recording  # the recording is made by rolling this module's walker out
 
     walk = recording()
@@ -274,6 +277,16 @@ def strike_states(
         return last[i] + w * (last[i + 1] - last[i])
 
     return jnp.stack([at(p) for p in phases])
+
+
+def retimed(batch: Walker, factor: Array) -> Walker:
+    """``batch`` (a leading axis) with each lane's CPG running ``factor`` ``(B,)`` times faster
+    (:func:`cpgjax.network.time_scale`): its ``omega`` scaled, and its heel-strike states too,
+    since the re-timed cycle passes the same angles at scaled rates."""
+    if batch.strike_states is not None:
+        rates = jnp.stack([jnp.ones_like(factor), factor], axis=-1)[:, None, :, None]
+        batch = eqx.tree_at(lambda w: w.strike_states, batch, batch.strike_states * rates)
+    return eqx.tree_at(lambda w: (w.cpg, w.omega), batch, (time_scale(batch.cpg, factor), batch.omega * factor))
 
 
 def with_controller(walker: Walker, controller: str) -> Walker:
