@@ -174,22 +174,38 @@ def kalman_update(
     """
     dtype = state.x.dtype
     dt = jnp.asarray(dt, dtype)
-    F = jnp.array([[1, dt], [0, 1]], dtype)
-    Q = jnp.asarray(params.q, dtype) * jnp.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]], dtype)
-    x, P = F @ state.x, F @ state.P @ F.T + Q
+    q = jnp.asarray(params.q, dtype)
+    (phase, omega), P = state
+    # F X and F P F^T + Q written out: a 2x2 product is a separate call on the CPU, a dozen of
+    # them more than doubled the per-sample latency
+    x = jnp.stack([phase + dt * omega, omega])
+    p01 = P[0, 1] + dt * P[1, 1] + q * dt**2 / 2
+    P = jnp.array(
+        [
+            [P[0, 0] + 2 * dt * P[0, 1] + dt**2 * P[1, 1] + q * dt**3 / 3, p01],
+            [p01, P[1, 1] + q * dt],
+        ]
+    )
     z, present = _measured(phases, valid, dtype)
-    h = jnp.array([1, 0], dtype)
-
-    def scalar_update(carry, measurement):
-        x, P = carry
-        z_k, present_k, r_k = measurement
-        gain = jnp.where(present_k, P[:, 0] / (P[0, 0] + r_k), 0)
-        I_KH = jnp.eye(2, dtype=dtype) - jnp.outer(gain, h)
-        return (x + gain * _wrap_pi(z_k - x[0]), I_KH @ P @ I_KH.T + r_k * jnp.outer(gain, gain)), None
-
-    (x, P), _ = lax.scan(scalar_update, (x, P), (z, present, jnp.asarray(params.sigma, dtype) ** 2))
+    r = jnp.asarray(params.sigma, dtype) ** 2
+    for k in range(z.shape[0]):
+        x, P = _measure(x, P, z[k], r[k], present[k])
     x = x.at[0].set(_wrap_2pi(x[0]))
     return KalmanState(x, P), x[0]
+
+
+def _measure(x, P, z, r, use):
+    """The scalar update with ``H = [1, 0]`` of the phase measurement ``z`` (rad) of variance
+    ``r`` where ``use``: gain ``K = P[:, 0] / (P[0, 0] + r)``, innovation wrapped to
+    ``(-pi, pi]``, covariance in the Joseph form ``(I - K H) P (I - K H)^T + r K K^T``, written out
+    entry by entry (see :func:`kalman_update`)."""
+    k0, k1 = jnp.where(use, P[:, 0] / (P[0, 0] + r), 0)
+    x = x + jnp.stack([k0, k1]) * jnp.where(use, _wrap_pi(z - x[0]), 0)
+    a = 1 - k0  # I - K H = [[a, 0], [-k1, 1]]
+    p00 = a * a * P[0, 0] + r * k0 * k0
+    p01 = a * (P[0, 1] - k1 * P[0, 0]) + r * k0 * k1
+    p11 = k1 * k1 * P[0, 0] - 2 * k1 * P[0, 1] + P[1, 1] + r * k1 * k1
+    return x, jnp.array([[p00, p01], [p01, p11]])
 
 
 def kalman_correct(
@@ -201,13 +217,7 @@ def kalman_correct(
     ``(state, phi)``."""
     x, P = state
     dtype = x.dtype
-    r = jnp.asarray(variance, dtype)
-    h = jnp.array([1, 0], dtype)
-    use = jnp.asarray(use, bool)
-    gain = jnp.where(use, P[:, 0] / (P[0, 0] + r), 0)
-    I_KH = jnp.eye(2, dtype=dtype) - jnp.outer(gain, h)
-    x = x + gain * jnp.where(use, _wrap_pi(jnp.asarray(phase, dtype) - x[0]), 0)
-    P = I_KH @ P @ I_KH.T + r * jnp.outer(gain, gain)
+    x, P = _measure(x, P, jnp.asarray(phase, dtype), jnp.asarray(variance, dtype), jnp.asarray(use, bool))
     x = x.at[0].set(_wrap_2pi(x[0]))
     return KalmanState(x, P), x[0]
 
