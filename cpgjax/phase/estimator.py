@@ -271,7 +271,7 @@ def realtime(estimator: PhaseEstimator) -> Realtime:
     """:meth:`PhaseEstimator.init` and :meth:`PhaseEstimator.update` jitted over one flat state
     array and one input row: a call's dispatch cost grows with its number of array arguments
     and results, and the state has a dozen (a flat state cut the per-sample latency on a 2-core
-    CPU from 30 to 12 microseconds)."""
+    CPU from 30 to 12 microseconds; ``benchmarks/bench_phase.py`` has today's figure)."""
     n = len(estimator.names)
     dtype = estimator.gain.dtype
     _, unravel = ravel_pytree(estimator.init(0.0, jnp.zeros(n, dtype)))
