@@ -72,8 +72,10 @@ __all__ = [
     "Branch",
     "BranchStatus",
     "ContinuationError",
+    "FoldCurve",
     "Hopf",
     "continue_cycle",
+    "continue_fold",
     "find_hopf",
     "locate",
     "rotation_number",
@@ -892,6 +894,229 @@ def locate(
             )
         )
     return out
+
+
+# ----------------------------------------------------------------------------- two-parameter fold curves
+
+
+class _FoldStatic(eqx.Module):
+    st: _Static
+    second: tuple = eqx.field(static=True)
+
+
+def _fold_split(w, system, fs: _FoldStatic, qscale):
+    """The branch's unknowns ``u`` and the system at the second parameter ``w[-1] * qscale``."""
+    return w[:-1], _set(system, fs.second, w[-1] * qscale)
+
+
+def _fold_equations(w, system, c: _Setup, fs: _FoldStatic, qscale, border):
+    """The cycle's ``d`` shooting equations and the fold's test function ``g``: with ``A`` the
+    Jacobian of the shooting equations in the state and the period (the square part of
+    :func:`_linearise`'s ``J``), ``[[A, b], [e^T, 0]] [v; g] = [0; 1]``. ``g`` vanishes exactly where
+    ``A`` is singular, a multiplier at +1 beside the trivial one (Govaerts 2000's minimally
+    augmented system; the bordering vectors ``b``, ``e`` are ``A``'s left and right singular
+    vectors of its smallest singular value at the previous point)."""
+    u, s = _fold_split(w, system, fs, qscale)
+    st = fs.st
+    J, _ = _linearise(u, s, c, st)
+    b, e = border
+    bordered = jnp.block([[J[:, : st.d], b[:, None]], [e[None], jnp.zeros((1, 1), w.dtype)]])
+    g = jnp.linalg.solve(bordered, jnp.zeros(st.d + 1, w.dtype).at[-1].set(1.0))[-1]
+    return jnp.concatenate([_residual(u, s, c, st), g[None]])
+
+
+@eqx.filter_jit
+def _fold_correct(system, w_pred, tangent, c, fs, qscale, border, tol, max_newton):
+    def equations(w, _):
+        return jnp.concatenate([_fold_equations(w, system, c, fs, qscale, border), jnp.dot(tangent, w - w_pred)[None]])
+
+    sol = optx.root_find(equations, optx.Newton(rtol=tol, atol=tol), w_pred, max_steps=max_newton, throw=False)
+    w = sol.value
+    r = jnp.max(jnp.abs(_fold_equations(w, system, c, fs, qscale, border)))
+    ok = (sol.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(w)) & (r < 1e3 * tol)
+    return w, ok, sol.stats["num_steps"]
+
+
+@eqx.filter_jit
+def _fold_point(system, w, t_prev, c, fs, qscale, border):
+    """At a point of the curve: its unit tangent (on the side of ``t_prev``), the new bordering
+    vectors, the multipliers, the state and the period."""
+    tangent = _tangent(jax.jacfwd(lambda v: _fold_equations(v, system, c, fs, qscale, border))(w), t_prev)
+    u, s = _fold_split(w, system, fs, qscale)
+    J, DP = _linearise(u, s, c, fs.st)
+    U, _, Vt = jnp.linalg.svd(J[:, : fs.st.d])
+    state, period, p = _unpack(u, c, fs.st)
+    return tangent, (U[:, -1], Vt[-1]), _multipliers(DP), state, period, p
+
+
+def _fold_land(system, w, w_out, t, limits, c, fs, qscale, border, tol, max_newton):
+    """The fold on the bound that the step from ``w`` to ``w_out`` crossed: interpolated, then
+    corrected with that parameter held at the bound; ``None`` if the correction fails."""
+    lo, hi, flo, fhi = limits
+    d = fs.st.d
+    scales = {-1: float(qscale), d: float(c.pscale)}
+    for index, (low, high) in ((-1, (lo, hi)), (d, (flo, fhi))):
+        a, b = float(w[index]) * scales[index], float(w_out[index]) * scales[index]
+        if low <= b <= high or a == b:
+            continue
+        bound = high if b > high else low
+        guess = w + (bound - a) / (b - a) * (w_out - w)
+        held = jnp.zeros_like(w).at[index].set(1.0)
+        landed, ok, _ = _fold_correct(
+            system, guess.at[index].set(bound / scales[index]), held, c, fs, qscale, border, tol, max_newton
+        )
+        if not bool(ok):
+            return None
+        _, _, mult, state, period, p = _fold_point(system, landed, t, c, fs, qscale, border)
+        q = float(landed[-1] * qscale)
+        return (float(p), q, float(period), np.asarray(state), np.asarray(mult), BranchStatus.OK)
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class FoldCurve:
+    """A curve of folds of cycles in two parameters (:func:`continue_fold`), ``count`` points:
+    the ``first`` parameter (the branch's) and the ``second``; the ``period`` (s), the ``state`` on
+    the section and the nontrivial ``multipliers`` at each fold (one of them is +1 there), and a
+    :class:`BranchStatus` per point, the last saying why the curve ended (``BOUND``, ``BUDGET`` or
+    ``LOST``)."""
+
+    first: np.ndarray
+    second: np.ndarray
+    period: np.ndarray
+    state: np.ndarray
+    multipliers: np.ndarray
+    status: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.first.shape[0])
+
+    @property
+    def end(self) -> BranchStatus:
+        return BranchStatus(int(self.status[-1]))
+
+
+def continue_fold(
+    system,
+    branch: Branch,
+    fold: Bifurcation,
+    second: str | Callable | Sequence,
+    *,
+    bounds: tuple[float, float] = (-math.inf, math.inf),
+    first_bounds: tuple[float, float] = (-math.inf, math.inf),
+    direction: int = 1,
+    max_points: int = 100,
+    step: float = 0.02,
+    min_step: float = 1e-5,
+    max_step: float = 0.2,
+    grow: float = 1.5,
+    max_turn: float = 0.9,
+    second_scale: float | None = None,
+    tol: float | None = None,
+    max_newton: int = 10,
+) -> FoldCurve:
+    """Follow a fold of cycles located on ``branch`` (by :func:`locate`) as a second parameter
+    moves: two-parameter continuation of the fold curve.
+
+    The unknowns are the branch's (the state on the section, the period, the first parameter) and
+    the ``second`` parameter (a path or function as for :func:`select_parameter`, scaled by
+    ``second_scale``, default ``max(|value|, 0.1)``); the equations are the shooting equations and
+    the fold's test function (see ``_fold_equations``: the minimally augmented system, whose test
+    function is regular at the fold, where the branch's tangent test is not). Pseudo-arclength
+    steps as in :func:`continue_cycle` (``step``, ``min_step``, ``max_step``, ``grow``,
+    ``max_turn``); ``direction`` +1 starts towards larger values of the second parameter. The
+    curve ends on the bound of either parameter (``bounds`` for the second, ``first_bounds`` for
+    the first; the last point is corrected onto it), after ``max_points`` points, or when the step
+    falls below ``min_step``. A Python loop over points, each a compiled correction: for a few curves, not
+    a batch.
+    """
+    if fold.kind != "fold":
+        raise ValueError(f"continue_fold: needs a fold of cycles, got a {fold.kind!r} bifurcation")
+    if direction not in (1, -1):
+        raise ValueError(f"continue_fold: direction must be +1 or -1, got {direction}")
+    if int(max_points) != max_points or max_points < 1:
+        raise ValueError(f"continue_fold: max_points must be a positive integer, got {max_points}")
+    if not 0 < min_step <= step <= max_step:
+        raise ValueError(f"continue_fold: need 0 < min_step <= step <= max_step, got {min_step}, {step}, {max_step}")
+    lo, hi = (float(v) for v in bounds)
+    flo, fhi = (float(v) for v in first_bounds)
+    if not (lo < hi and flo < fhi):
+        raise ValueError(f"continue_fold: bounds must be (low, high) with low < high, got {bounds}, {first_bounds}")
+    batch = branch.status.shape[:-1]
+    if system.batch_shape != batch:
+        raise ValueError(f"continue_fold: system batch {system.batch_shape} differs from the branch's {batch}")
+    st = branch.static
+    dtype = branch.u.dtype
+    tol = (1e-10 if dtype == jnp.float64 else 1e-5) if tol is None else float(tol)
+    system = _cast(system, dtype)
+    if batch:
+        system = jax.tree.map(lambda x: x[fold.lane] if eqx.is_array(x) and x.ndim else x, system)
+        c = jax.tree.map(lambda x: x[fold.lane], branch.setup)
+    else:
+        c = branch.setup
+    selectors = select_parameter(second)
+    _check_selectors(system, selectors, ())
+    fs = _FoldStatic(st=st, second=selectors)
+    q0 = float(_get(system, selectors))
+    if not lo <= q0 <= hi:
+        raise ValueError(f"continue_fold: the second parameter's value {q0} is outside bounds {bounds}")
+    qscale = jnp.asarray(max(abs(q0), 0.1) if second_scale is None else float(second_scale), dtype)
+    if not qscale > 0:
+        raise ValueError(f"continue_fold: second_scale must be > 0, got {second_scale}")
+    u0 = _pack(
+        jnp.asarray(fold.state, dtype).reshape(st.d),
+        jnp.asarray(fold.period, dtype),
+        jnp.asarray(fold.param, dtype),
+        c,
+        st,
+    )
+    w = jnp.concatenate([u0, (jnp.asarray(q0, dtype) / qscale)[None]])
+    e_last = jnp.zeros(st.d + 2, dtype).at[-1].set(1.0)
+    J, _ = _linearise(u0, system, c, st)
+    U, _, Vt = jnp.linalg.svd(J[:, : st.d])
+    border = (U[:, -1], Vt[-1])
+    # the located fold to the augmented system's accuracy, the second parameter held
+    w, ok, _ = _fold_correct(system, w, e_last, c, fs, qscale, border, tol, int(max_newton))
+    if not bool(ok):
+        raise ContinuationError(f"continue_fold: the fold at {st.selectors[0]} = {fold.param} did not converge")
+    t, border, mult, state, period, p = _fold_point(system, w, direction * e_last, c, fs, qscale, border)
+    rows = [(float(p), q0, float(period), np.asarray(state), np.asarray(mult), BranchStatus.OK)]
+    h, attempts, end = float(step), 0, BranchStatus.BUDGET
+    while len(rows) < max_points and attempts < 4 * max_points:
+        attempts += 1
+        w_pred = w + h * t
+        w_new, ok, newton_steps = _fold_correct(system, w_pred, t, c, fs, qscale, border, tol, int(max_newton))
+        ok = bool(ok) and float(jnp.linalg.norm(w_new - w_pred)) < 2.0 * h
+        if ok:
+            t_new, border_new, mult, state, period, p = _fold_point(system, w_new, t, c, fs, qscale, border)
+            ok = bool(jnp.all(jnp.isfinite(t_new))) and float(period) > 0 and float(jnp.dot(t_new, t)) > max_turn
+        if not ok:
+            h *= 0.5
+            if h < min_step:
+                end = BranchStatus.LOST
+                break
+            continue
+        q = float(w_new[-1] * qscale)
+        if not (lo <= q <= hi and flo <= float(p) <= fhi):
+            end = BranchStatus.BOUND
+            landed = _fold_land(system, w, w_new, t, (lo, hi, flo, fhi), c, fs, qscale, border, tol, int(max_newton))
+            if landed is not None:
+                rows.append(landed)
+            break
+        w, t, border = w_new, t_new, border_new
+        rows.append((float(p), q, float(period), np.asarray(state), np.asarray(mult), BranchStatus.OK))
+        h = min(h * (grow if int(newton_steps) <= 3 else 1.0), max_step)
+    first, sec, per, states, mults, status = (np.array(v) for v in zip(*rows, strict=True))
+    status[-1] = end
+    return FoldCurve(
+        first=first,
+        second=sec,
+        period=per,
+        state=states.reshape((len(rows),) + st.state_shape),
+        multipliers=mults,
+        status=status.astype(np.int32),
+    )
 
 
 # ----------------------------------------------------------------------------- Hopf points of equilibria

@@ -106,7 +106,7 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-_CONTINUATION = ("Branch", "BranchStatus", "continue_cycle", "find_hopf", "locate")
+_CONTINUATION = ("Branch", "BranchStatus", "FoldCurve", "continue_cycle", "continue_fold", "find_hopf", "locate")
 
 
 def _is_network(system) -> bool:

@@ -1,11 +1,13 @@
 """continuation: branches of cycles against closed forms and published values.
 
 The Hopf normal form (radius sqrt(mu), period 2 pi / omega, the Hopf point at mu = 0), the
-subcritical Hopf normal form with a quintic term (fold of cycles at mu = -1/4, r^2 = 1/2), van
+subcritical Hopf normal form with a quintic term (fold of cycles at mu = -1/4, r^2 = 1/2; in two
+parameters the fold curve mu = -a^2 / 4 of r' = r (mu + a r^2 - r^4)), van
 der Pol's period and amplitude against the small- and large-eps expansions, and the Rossler
 system's period-doubling (against the published period-1 orbit at c = 5.7). Batches against
 one branch at a time."""
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -129,7 +131,7 @@ def test_hopf_point_of_the_equilibrium_starts_the_branch(x64):
     np.testing.assert_allclose(b.period[1:], math.pi, rtol=1e-8)
 
 
-def test_subcritical_fold_of_cycles_in_closed_form(x64):
+def test_subcritical_fold_of_cycles_and_its_curve_in_closed_form(x64):
     system = _field(0.5, 1.0, sub=True)
     r0 = math.sqrt((1 + math.sqrt(3.0)) / 2)  # the outer cycle at mu = 0.5
     cycle = _start(system, [r0, 0.0], 2 * math.pi)
@@ -151,6 +153,22 @@ def test_subcritical_fold_of_cycles_in_closed_form(x64):
     np.testing.assert_allclose(folds[0].param, -0.25, atol=1e-8)
     np.testing.assert_allclose(folds[0].amplitude[0] ** 2, 0.5, atol=1e-4)
     np.testing.assert_allclose(folds[0].multipliers.real, [1.0], atol=1e-6)
+    # two parameters: r' = r (mu + a r^2 - r^4) folds on mu = -a^2 / 4, at r^2 = a / 2
+    for direction, end in ((1, ct.BranchStatus.BUDGET), (-1, ct.BranchStatus.BOUND)):
+        curve = ct.continue_fold(
+            system, branch, folds[0], "params.cubic", bounds=(0.5, 2.0), direction=direction, max_points=20
+        )
+        a = curve.second
+        assert curve.end == end and curve.count >= 8
+        assert (a.max() > 1.3) if direction == 1 else (a.min() < 0.6)
+        np.testing.assert_allclose(curve.first, -(a**2) / 4, atol=1e-7)
+        np.testing.assert_allclose(np.sum(curve.state**2, axis=-1), a / 2, atol=1e-7)
+        np.testing.assert_allclose(curve.period, 2 * math.pi, rtol=1e-8)
+        np.testing.assert_allclose(np.abs(curve.multipliers[:, 0]), 1.0, atol=1e-9)
+    with pytest.raises(ValueError, match="params.quartic"):
+        ct.continue_fold(system, branch, folds[0], "params.quartic")
+    with pytest.raises(ValueError, match="needs a fold"):
+        ct.continue_fold(system, branch, dataclasses.replace(folds[0], kind="torus"), "params.cubic")
 
 
 def test_parameter_paths():

@@ -81,6 +81,17 @@ def test_the_tongue_of_the_smooth_half(tmp_path):
     width = upper - lower
     assert np.all(np.diff(width) > 0)
     np.testing.assert_allclose(width / np.asarray(t["rows"]), width[-1] / t["rows"][-1], rtol=0.2)
+    # two-parameter continuation: each edge a curve of folds from one bound of the coupling to
+    # the other, through the rows' edges (rows 1 and 3 were not its start; linear interpolation
+    # between the curve's points)
+    curves = t["fold_curves"]
+    assert t["tongue_from"] == "fold curves"
+    for side, row_edges in (("lower", lower), ("upper", upper)):
+        c = curves[side]
+        assert c["ends"] == ["BOUND", "BOUND"]
+        np.testing.assert_allclose([c["second"][0], c["second"][-1]], [0.0005, 0.002], rtol=1e-9)
+        np.testing.assert_allclose(np.interp(t["rows"], c["second"], c["first"]), row_edges, atol=2e-5)
+    assert t["rows_vs_fold_curves_max_abs"] < 2e-5
     # 6 x 6 grid, 60 periods: slips near the edges are too slow to see in so short a run (measured
     # 0.78 here; the notebook's 16 x 16 grid over 200 periods agrees at 99%)
     assert t["agreement_with_grid"] > 0.7

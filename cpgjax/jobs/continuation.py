@@ -10,9 +10,11 @@ where harmonic balance stops being a good guide shows.
 
 Two parameters (``--second PATH --range C D``): for ``--rows`` values of the second parameter,
 the locked cycle is continued both ways in the first; the nearest fold or torus point on each side
-of the start bounds the region where the 1:2 locked cycle exists (the Arnold tongue). A batched
-brute-force grid of simulations (``--grid`` x ``--grid``) measures the knee/hip rotation number
-at each point, as an independent check of the tongue.
+of the start bounds the region where the 1:2 locked cycle exists (the Arnold tongue). Where both
+edges of a row are folds, each edge is then followed as a curve of folds in the two parameters
+(:func:`cpgjax.continuation.continue_fold`) across the second range: the tongue, which the other
+rows' edges check. A batched brute-force grid of simulations (``--grid`` x ``--grid``) measures
+the knee/hip rotation number at each point, as an independent check of the tongue.
 
 The switch: ``--network switched`` (default) continues the paper's switched CPG; the shooting
 handles the switch (the RK4 step locates it, so the flow is differentiable with the saltation
@@ -38,6 +40,7 @@ import optimistix as optx
 from ..continuation import (
     BranchStatus,
     continue_cycle,
+    continue_fold,
     locate,
     rotation_number,
     select_parameter,
@@ -262,6 +265,46 @@ def compute(
     )
 
 
+def _fold_curves(batch, branch, edge_folds, qs, second, second_range, prange, points) -> dict | None:
+    """Both edges of the tongue as fold curves in the two parameters (``continue_fold`` both ways
+    from the row nearest the middle of ``second_range`` whose two edges are folds), each from one
+    bound of the second parameter to the other (or as far as it goes): ``{"lower": {"first": [...],
+    "second": [...], "ends": [...]}, "upper": ...}``, or None without such a row."""
+    both = [r for r in range(len(qs)) if (r, "lower") in edge_folds and (r, "upper") in edge_folds]
+    both = [r for r in both if edge_folds[r, "lower"].kind == edge_folds[r, "upper"].kind == "fold"]
+    if not both:
+        return None
+    mid = min(both, key=lambda r: abs(qs[r] - 0.5 * sum(second_range)))
+    out = {}
+    for side in ("lower", "upper"):
+        pieces = []
+        for direction in (-1, 1):
+            curve = continue_fold(
+                batch,
+                branch,
+                edge_folds[mid, side],
+                second,
+                bounds=second_range,
+                first_bounds=prange,
+                direction=direction,
+                max_points=points,
+                second_scale=second_range[1] - second_range[0],
+                step=0.02,
+                max_step=0.05,
+            )
+            pieces.append(curve)
+        down, up = pieces
+        first = np.concatenate([down.first[::-1], up.first[1:]])
+        sec = np.concatenate([down.second[::-1], up.second[1:]])
+        out[side] = {
+            "first": first.tolist(),
+            "second": sec.tolist(),
+            "from_row": float(qs[mid]),
+            "ends": [down.end.name, up.end.name],
+        }
+    return out
+
+
 def _tongue(system, cycle, param, prange, second, second_range, p0, points, rows, grid, periods, mesh) -> dict:
     if second_range is None:
         raise UsageError("--second needs its own --range C D")
@@ -280,6 +323,7 @@ def _tongue(system, cycle, param, prange, second, second_range, p0, points, rows
     upper = np.full(rows, np.nan)
     kinds_lower = [None] * rows
     kinds_upper = [None] * rows
+    edge_folds = {}  # (row, "lower" | "upper") -> the fold located there, a start for its curve
     if ok.any():
         idx = np.flatnonzero(ok)
         lanes = np.concatenate([idx, idx])
@@ -293,9 +337,14 @@ def _tongue(system, cycle, param, prange, second, second_range, p0, points, rows
             row = int(lanes[b.lane])
             if b.param < p0 and not b.param <= lower[row]:
                 lower[row], kinds_lower[row] = b.param, b.kind
+                edge_folds[row, "lower"] = b
             if b.param > p0 and not b.param >= upper[row]:
                 upper[row], kinds_upper[row] = b.param, b.kind
+                edge_folds[row, "upper"] = b
     t_cont = time.perf_counter() - t0
+    t2 = time.perf_counter()
+    curves = _fold_curves(two, branch, edge_folds, qs, second, (c, d), prange, points) if edge_folds else None
+    t_curves = time.perf_counter() - t2
     # brute force: rotation numbers of the knee against the hip on a grid
     t1 = time.perf_counter()
     gp = np.linspace(*prange, grid)
@@ -319,14 +368,27 @@ def _tongue(system, cycle, param, prange, second, second_range, p0, points, rows
     # quasi-periodic knee slips by 2 pi (rho - 2) periods; near the tongue's edges the slips slow
     # down, and a run of finite length calls the slowest of them locked)
     locked = np.abs(rho - 2.0) < 0.5 / periods
-    # continuation's tongue at the grid's rows (interpolated in the second parameter)
-    have = np.isfinite(lower) & np.isfinite(upper)
+    # the tongue at the grid's rows: between the fold curves where both were continued, else
+    # between the rows' edges (interpolated in the second parameter)
+    if curves is not None:
+        edges = {side: (np.asarray(v["second"]), np.asarray(v["first"])) for side, v in curves.items()}
+    else:
+        have = np.isfinite(lower) & np.isfinite(upper)
+        edges = {"lower": (qs[have], lower[have]), "upper": (qs[have], upper[have])} if have.sum() >= 2 else None
     inside = np.zeros_like(locked)
-    if have.sum() >= 2:
-        lo_q = np.interp(gq, qs[have], lower[have], left=np.nan, right=np.nan)
-        hi_q = np.interp(gq, qs[have], upper[have], left=np.nan, right=np.nan)
+    if edges is not None:
+        lo_q = np.interp(gq, *edges["lower"], left=np.nan, right=np.nan)
+        hi_q = np.interp(gq, *edges["upper"], left=np.nan, right=np.nan)
         inside = (gp[None, :] >= lo_q[:, None]) & (gp[None, :] <= hi_q[:, None])
     agree = float(np.mean(inside == locked))
+    rows_vs_curves = None
+    if curves is not None:
+        diffs = [
+            np.abs(np.interp(qs, *edges[side], left=np.nan, right=np.nan) - np.asarray(row_edges))
+            for side, row_edges in (("lower", lower), ("upper", upper))
+        ]
+        diffs = np.concatenate(diffs)
+        rows_vs_curves = float(np.nanmax(diffs)) if np.isfinite(diffs).any() else None
     return {
         "second": second,
         "second_range": [c, d],
@@ -337,6 +399,10 @@ def _tongue(system, cycle, param, prange, second, second_range, p0, points, rows
         "lower_kind": kinds_lower,
         "upper_kind": kinds_upper,
         "continuation_s": t_cont,
+        "fold_curves": curves,
+        "fold_curves_s": t_curves,
+        "tongue_from": "fold curves" if curves is not None else "rows",
+        "rows_vs_fold_curves_max_abs": rows_vs_curves,
         "grid_points": grid * grid,
         "grid_periods": periods,
         "grid_s": t_grid,

@@ -68,16 +68,19 @@ def multipliers(study, path: Path) -> Path:
 
 
 def tongue(study, path: Path) -> Path:
-    """The knee/hip rotation number of the brute-force grid, and the continuation's tongue
-    boundaries (the nearest fold or torus point on each side of the start)."""
+    """The knee/hip rotation number of the brute-force grid, the rows' tongue boundaries (the
+    nearest fold or torus point on each side of the start) and the fold curves through them."""
     t = study.tongue
     fig, ax = plt.subplots(figsize=(6.5, 5))
     gp, gq, rho = np.asarray(t["grid_p"]), np.asarray(t["grid_q"]), np.asarray(t["rho"])
     mesh = ax.pcolormesh(gp, gq, rho, shading="nearest", cmap="coolwarm", vmin=1.8, vmax=2.2)
     fig.colorbar(mesh, ax=ax, label="rotation number knee / hip")
     q = np.asarray(t["rows"])
-    ax.plot(t["lower"], q, "k-o", ms=3, label="continuation: lower edge")
-    ax.plot(t["upper"], q, "k-s", ms=3, label="continuation: upper edge")
+    line = "" if t.get("fold_curves") else "-"
+    ax.plot(t["lower"], q, f"k{line}o", ms=3, mfc="none", label="rows: lower edge")
+    ax.plot(t["upper"], q, f"k{line}s", ms=3, mfc="none", label="rows: upper edge")
+    for side, curve in (t.get("fold_curves") or {}).items():
+        ax.plot(curve["first"], curve["second"], "k-", lw=1.2, label="fold curves" if side == "lower" else None)
     ax.set(xlabel=study.param, ylabel=t["second"], title=f"1:2 tongue (grid agreement {t['agreement_with_grid']:.0%})")
     ax.legend(fontsize=8)
     return _save(fig, path)
