@@ -52,6 +52,7 @@ from cpgjax.limit_cycle import find_limit_cycle  # noqa: E402
 from cpgjax.presets import paper_cpg, paper_initial_state  # noqa: E402
 
 HIP, KNEES = 1, (0, 2)
+ESCAPE = 1e3  # deg or deg/s: a trajectory beyond it has left the gait's cycle (amplitudes of tens of deg)
 
 
 def grid_networks(args):
@@ -90,7 +91,12 @@ def scipy_point(net_np: dict, y0: np.ndarray, args) -> tuple[bool, bool, float]:
         return y[k] - value
 
     section.direction = -1
-    s = solve_ivp(f, (0, args.settle * T0), y0, rtol=tol, atol=tol, events=section)
+
+    def escaped(t, y):  # a Newton iterate thrown off the cycle can blow up; RK45 then crawls
+        return ESCAPE - np.max(np.abs(y))
+
+    escaped.terminal = True
+    s = solve_ivp(f, (0, args.settle * T0), y0, rtol=tol, atol=tol, events=(section, escaped))
     ev = s.t_events[0]
     if len(ev) < 2:
         return False, False, math.nan
@@ -99,7 +105,8 @@ def scipy_point(net_np: dict, y0: np.ndarray, args) -> tuple[bool, bool, float]:
     free = [i for i in range(2 * n) if i != k]
 
     def flow(x, T):
-        return solve_ivp(f, (0, T), x, rtol=tol, atol=tol).y[:, -1]
+        sol = solve_ivp(f, (0, T), x, rtol=tol, atol=tol, events=escaped)
+        return sol.y[:, -1] if sol.status == 0 else np.full_like(x, np.nan)
 
     def residual(z):
         x = np.empty(2 * n)
@@ -110,6 +117,8 @@ def scipy_point(net_np: dict, y0: np.ndarray, args) -> tuple[bool, bool, float]:
     z = np.concatenate([x[free], [T]])
     for _ in range(10):
         r = residual(z)
+        if not np.all(np.isfinite(r)):
+            return False, False, math.nan  # the iterate escaped (see ESCAPE)
         if np.max(np.abs(r)) < 1e-6:
             break
         J = np.empty((2 * n, 2 * n))
