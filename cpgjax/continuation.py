@@ -546,6 +546,18 @@ def _field_fn(system) -> Callable:
     return lambda y: vector_field(0.0, y.reshape(2, system.n), system).reshape(-1)
 
 
+def _check_stepping(fn: str, max_points, step, min_step, max_step, grow, max_turn) -> None:
+    """The step controls shared by :func:`continue_cycle` and :func:`continue_fold`."""
+    if int(max_points) != max_points or max_points < 1:
+        raise ValueError(f"{fn}: max_points must be a positive integer, got {max_points}")
+    if not 0 < min_step <= step <= max_step:
+        raise ValueError(f"{fn}: need 0 < min_step <= step <= max_step, got {min_step}, {step}, {max_step}")
+    if not 1.0 <= grow <= 4.0:
+        raise ValueError(f"{fn}: grow must be in [1, 4], got {grow}")
+    if not -1.0 < max_turn < 1.0:
+        raise ValueError(f"{fn}: max_turn must be a cosine in (-1, 1), got {max_turn}")
+
+
 def continue_cycle(
     system,
     cycle: LimitCycle | Hopf,
@@ -606,17 +618,10 @@ def continue_cycle(
     directions = np.asarray(direction)
     if directions.size == 0 or not np.all(np.isin(directions, (1, -1))):
         raise ValueError(f"continue_cycle: direction must be +1 or -1 (or one of them per lane), got {direction}")
-    if int(max_points) != max_points or max_points < 1:
-        raise ValueError(f"continue_cycle: max_points must be a positive integer, got {max_points}")
-    if not 0 < min_step <= step <= max_step:
-        raise ValueError(f"continue_cycle: need 0 < min_step <= step <= max_step, got {min_step}, {step}, {max_step}")
+    _check_stepping("continue_cycle", max_points, step, min_step, max_step, grow, max_turn)
     lo, hi = (float(b) for b in bounds)
     if not lo < hi:
         raise ValueError(f"continue_cycle: bounds must be (low, high) with low < high, got {bounds}")
-    if not 1.0 <= grow <= 4.0:
-        raise ValueError(f"continue_cycle: grow must be in [1, 4], got {grow}")
-    if not -1.0 < max_turn < 1.0:
-        raise ValueError(f"continue_cycle: max_turn must be a cosine in (-1, 1), got {max_turn}")
     selectors = select_parameter(param)
     batch = system.batch_shape
     if len(batch) > 1:
@@ -1035,10 +1040,7 @@ def continue_fold(
         raise ValueError(f"continue_fold: needs a fold of cycles, got a {fold.kind!r} bifurcation")
     if direction not in (1, -1):
         raise ValueError(f"continue_fold: direction must be +1 or -1, got {direction}")
-    if int(max_points) != max_points or max_points < 1:
-        raise ValueError(f"continue_fold: max_points must be a positive integer, got {max_points}")
-    if not 0 < min_step <= step <= max_step:
-        raise ValueError(f"continue_fold: need 0 < min_step <= step <= max_step, got {min_step}, {step}, {max_step}")
+    _check_stepping("continue_fold", max_points, step, min_step, max_step, grow, max_turn)
     lo, hi = (float(v) for v in bounds)
     flo, fhi = (float(v) for v in first_bounds)
     if not (lo < hi and flo < fhi):
