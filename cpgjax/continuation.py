@@ -942,6 +942,19 @@ def _fold_correct(system, w_pred, tangent, c, fs, qscale, border, tol, max_newto
     return w, ok, sol.stats["num_steps"]
 
 
+def _border(J, d: int):
+    """The bordering vectors of :func:`_fold_equations`: the left and right singular vectors of the
+    smallest singular value of ``J``'s square part."""
+    U, _, Vt = jnp.linalg.svd(J[:, :d])
+    return U[:, -1], Vt[-1]
+
+
+@eqx.filter_jit
+def _fold_border(system, w, c, fs, qscale):
+    u, s = _fold_split(w, system, fs, qscale)
+    return _border(_linearise(u, s, c, fs.st)[0], fs.st.d)
+
+
 @eqx.filter_jit
 def _fold_point(system, w, t_prev, c, fs, qscale, border):
     """At a point of the curve: its unit tangent (on the side of ``t_prev``), the new bordering
@@ -949,9 +962,13 @@ def _fold_point(system, w, t_prev, c, fs, qscale, border):
     tangent = _tangent(jax.jacfwd(lambda v: _fold_equations(v, system, c, fs, qscale, border))(w), t_prev)
     u, s = _fold_split(w, system, fs, qscale)
     J, DP = _linearise(u, s, c, fs.st)
-    U, _, Vt = jnp.linalg.svd(J[:, : fs.st.d])
     state, period, p = _unpack(u, c, fs.st)
-    return tangent, (U[:, -1], Vt[-1]), _multipliers(DP), state, period, p
+    return tangent, _border(J, fs.st.d), _multipliers(DP), state, period, p
+
+
+def _fold_row(p, q, period, state, mult) -> tuple:
+    """One point of a :class:`FoldCurve`, on the host."""
+    return (float(p), float(q), float(period), np.asarray(state), np.asarray(mult), BranchStatus.OK)
 
 
 def _fold_land(system, w, w_out, t, limits, c, fs, qscale, border, tol, max_newton):
@@ -973,8 +990,7 @@ def _fold_land(system, w, w_out, t, limits, c, fs, qscale, border, tol, max_newt
         if not bool(ok):
             return None
         _, _, mult, state, period, p = _fold_point(system, landed, t, c, fs, qscale, border)
-        q = float(landed[-1] * qscale)
-        return (float(p), q, float(period), np.asarray(state), np.asarray(mult), BranchStatus.OK)
+        return _fold_row(p, landed[-1] * qscale, period, state, mult)
     return None
 
 
@@ -1033,8 +1049,8 @@ def continue_fold(
     ``max_turn``); ``direction`` +1 starts towards larger values of the second parameter. The
     curve ends on the bound of either parameter (``bounds`` for the second, ``first_bounds`` for
     the first; the last point is corrected onto it), after ``max_points`` points, or when the step
-    falls below ``min_step``. A Python loop over points, each a compiled correction: for a few curves, not
-    a batch.
+    falls below ``min_step``. A Python loop over points, each a compiled correction: for a few
+    curves, not a batch.
     """
     if fold.kind != "fold":
         raise ValueError(f"continue_fold: needs a fold of cycles, got a {fold.kind!r} bifurcation")
@@ -1075,15 +1091,13 @@ def continue_fold(
     )
     w = jnp.concatenate([u0, (jnp.asarray(q0, dtype) / qscale)[None]])
     e_last = jnp.zeros(st.d + 2, dtype).at[-1].set(1.0)
-    J, _ = _linearise(u0, system, c, st)
-    U, _, Vt = jnp.linalg.svd(J[:, : st.d])
-    border = (U[:, -1], Vt[-1])
+    border = _fold_border(system, w, c, fs, qscale)
     # the located fold to the augmented system's accuracy, the second parameter held
     w, ok, _ = _fold_correct(system, w, e_last, c, fs, qscale, border, tol, int(max_newton))
     if not bool(ok):
         raise ContinuationError(f"continue_fold: the fold at {st.selectors[0]} = {fold.param} did not converge")
     t, border, mult, state, period, p = _fold_point(system, w, direction * e_last, c, fs, qscale, border)
-    rows = [(float(p), q0, float(period), np.asarray(state), np.asarray(mult), BranchStatus.OK)]
+    rows = [_fold_row(p, q0, period, state, mult)]
     h, attempts, end = float(step), 0, BranchStatus.BUDGET
     while len(rows) < max_points and attempts < 4 * max_points:
         attempts += 1
@@ -1107,7 +1121,7 @@ def continue_fold(
                 rows.append(landed)
             break
         w, t, border = w_new, t_new, border_new
-        rows.append((float(p), q, float(period), np.asarray(state), np.asarray(mult), BranchStatus.OK))
+        rows.append(_fold_row(p, q, period, state, mult))
         h = min(h * (grow if int(newton_steps) <= 3 else 1.0), max_step)
     first, sec, per, states, mults, status = (np.array(v) for v in zip(*rows, strict=True))
     status[-1] = end

@@ -277,9 +277,8 @@ def _fold_curves(batch, branch, edge_folds, qs, second, second_range, prange, po
     mid = min(both, key=lambda r: abs(qs[r] - 0.5 * sum(second_range)))
     out = {}
     for side in ("lower", "upper"):
-        pieces = []
-        for direction in (-1, 1):
-            curve = continue_fold(
+        down, up = (
+            continue_fold(
                 batch,
                 branch,
                 edge_folds[mid, side],
@@ -292,8 +291,8 @@ def _fold_curves(batch, branch, edge_folds, qs, second, second_range, prange, po
                 step=0.02,
                 max_step=0.05,
             )
-            pieces.append(curve)
-        down, up = pieces
+            for direction in (-1, 1)
+        )
         first = np.concatenate([down.first[::-1], up.first[1:]])
         sec = np.concatenate([down.second[::-1], up.second[1:]])
         out[side] = {
