@@ -55,7 +55,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cpgjax.gait.streams import synthetic_walk  # noqa: E402
-from cpgjax.phase.estimator import estimate, realtime, train_estimator  # noqa: E402
+from cpgjax.phase.estimator import estimate, inline_cpu_dispatch, realtime, train_estimator  # noqa: E402
 from cpgjax.phase.fusion import KalmanFusion  # noqa: E402
 
 SENSORS = ("thigh", "shank", "pressure")
@@ -582,6 +582,7 @@ def throughput_part(est, args, nest: NumpyEstimator) -> dict:
 
 
 def main(argv=None) -> int:
+    inline_cpu_dispatch()  # CPU computations inline, as in a control loop (before any computation)
     args = parse_args(argv)
     env = environment(numpy_dtype=args.numpy_dtype, jax_enable_x64=bool(jax.config.jax_enable_x64))
     print(environment_line(env))

@@ -3,8 +3,8 @@
 On every walk of ``../shared/data/physionet_gaitpdb/`` (insole forces of healthy adults walking
 overground for 2 minutes, turning about every 25 s), the estimator is trained on the first 30 %
 (``cpgjax phase --format gaitpdb --train-fraction 0.3``: the two feet's forces and eq. 12's
-composite, heel strikes from the right foot's force onset as one more sensor of the Kalman
-fusion) and scored on the rest, beside every baseline and single sensor, on the recording and
+composite; each foot's contacts and foot-offs, from its force's onsets and offsets, as gait
+events of the Kalman fusion) and scored on the rest, beside every baseline and single sensor, on the recording and
 on three harder variants of its test part (the training part and the trained estimator are the
 same):
 
@@ -45,8 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from cpgjax.gait import SensorStream, load_gaitmap, load_gaitpdb
-from cpgjax.jobs.phase import SETTLE_STRIDES, _compute_stream, _latency_us, train_part
-from cpgjax.phase import estimate
+from cpgjax.jobs.phase import HEEL_STRIKE_SENSORS, SETTLE_STRIDES, _compute_stream, _latency_us, train_part
+from cpgjax.phase import estimate, inline_cpu_dispatch
 from cpgjax.phase import metrics as M
 from cpgjax.phase.fusion import kalman_from_statistics, phase_statistics
 
@@ -54,6 +54,7 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 TRAIN_FRACTION = 0.3
 VARIANTS = ("recorded", "ramp", "missed", "foot_lost")
 GAITMAP_SENSORS = ("left_gyr_y", "left_gyr_z", "right_gyr_y")
+FEET = HEEL_STRIKE_SENSORS["gaitpdb"]
 
 
 def _join(train: SensorStream, test: SensorStream) -> SensorStream:
@@ -117,35 +118,38 @@ def score(stream: SensorStream, trained, heel_strikes) -> dict:
     return row
 
 
-ABLATION = (  # label, statistics, colored R, heel strikes, q
-    ("paper: regression stats, white R", "regression", False, False, 0.3),
-    ("+ stats against the reference", "reference", False, False, 0.3),
-    ("+ colored-noise R", "reference", True, False, 0.3),
-    ("+ heel strikes fused", "reference", True, True, 0.3),
-    ("+ q = 0.1 (chosen on training parts)", "reference", True, True, 0.1),
+ABLATION = (  # label, statistics, colored R, gait events (indices of the trained ones: right contact,
+    # right foot-off, left contact, left foot-off), q
+    ("paper: regression stats, white R", "regression", False, (), 0.3),
+    ("+ stats against the reference", "reference", False, (), 0.3),
+    ("+ colored-noise R", "reference", True, (), 0.3),
+    ("+ heel strikes fused", "reference", True, (0,), 0.3),
+    ("+ q = 0.1 (chosen on training parts)", "reference", True, (0,), 0.1),
+    ("+ both feet's contacts and foot-offs", "reference", True, (0, 1, 2, 3), 0.1),
 )
 
 
 def ablation(trained) -> dict:
     """The Kalman fusion's error on the test part as each change is added (no retraining: the
-    sensor models and calibrations are the trained ones; the statistics and the heel-strike
-    sensor are switched): the paper's Sigma_2 by regression along cycles taken as white noise,
-    then Sigma_2 against the training reference, then the colored-noise SD, then the heel strikes,
-    all at the earlier q = 0.3; then the trained fusion's q (``fusion.TRAINED_Q``)."""
+    sensor models and calibrations are the trained ones; the statistics and the gait events are
+    switched): the paper's Sigma_2 by regression along cycles taken as white noise, then Sigma_2
+    against the training reference, then the colored-noise SD, then the reference foot's heel
+    strikes, all at the earlier q = 0.3; then the trained fusion's q (``fusion.TRAINED_Q``); then
+    both feet's contacts and foot-offs (the job's default for gaitpdb)."""
     train, test, est, training = trained
     after = float(test.t[0] + SETTLE_STRIDES * training.period_s)
     reference = test.reference_phase()
     samples = test.array(est.names)
     out = {}
-    for label, stats, colored, strikes, q in ABLATION:
+    for label, stats, colored, events, q in ABLATION:
+        if events and (est.strike is None or max(events) >= len(est.strike_channel)):
+            continue
         try:
             s = phase_statistics(train.t, training.phases) if stats == "regression" else training.statistics
         except ValueError as err:
             out[label] = {"error": str(err)}
             continue
-        e = dataclasses.replace(est, fusion=kalman_from_statistics(s, q=q, colored=colored))
-        if not strikes:
-            e = dataclasses.replace(e, strike=None, strike_channel=-1)
+        e = dataclasses.replace(est, fusion=kalman_from_statistics(s, q=q, colored=colored)).with_events(events)
         phase = np.asarray(estimate(e, test.t, samples).phase)
         r = M.evaluate(test.t, phase, reference, after=after, start=float(test.t[0]), stride_s=training.period_s)
         out[label] = {k: float(v) for k, v in r.items()}
@@ -155,18 +159,17 @@ def ablation(trained) -> dict:
 def latency(trained) -> dict:
     """The compiled online update (``realtime``), one sample per call from Python and the phase
     read back (the job's measurement: median of 2000 calls, best of 3 passes), in microseconds, with
-    the heel-strike sensor and without it."""
+    the four gait events and without them."""
     _, test, est, _ = trained
-    plain = dataclasses.replace(est, strike=None, strike_channel=-1)
     return {
         "with_heel_strikes_us": _latency_us(est, test, est.names),
-        "without_heel_strikes_us": _latency_us(plain, test, est.names),
+        "without_heel_strikes_us": _latency_us(est.with_events(()), test, est.names),
     }
 
 
 def evaluate_gaitpdb(path: Path, variants, time_it: bool = False) -> dict:
     stream = load_gaitpdb(path)
-    trained = train_part(stream, TRAIN_FRACTION, "kalman", "right_force")
+    trained = train_part(stream, TRAIN_FRACTION, "kalman", FEET)
     train, test = trained[0], trained[1]
     out = {"training": {"status": trained[3].status, "strike": trained[3].strike, "period_s": trained[3].period_s}}
     out["ablation"] = ablation(trained)
@@ -182,7 +185,7 @@ def evaluate_gaitpdb(path: Path, variants, time_it: bool = False) -> dict:
         else:
             part = sensor_lost(test, ("right_force", "composite"))
         joined = _join(train, part)
-        out[variant] = score(joined, (train, part, trained[2], trained[3]), "right_force")
+        out[variant] = score(joined, (train, part, trained[2], trained[3]), FEET)
     return out
 
 
@@ -193,17 +196,17 @@ def evaluate_gaitmap() -> dict:
         signals={s: stream.signals[s] for s in GAITMAP_SENSORS},
         units={s: stream.units[s] for s in GAITMAP_SENSORS},
     )
-    trained = train_part(stream, 0.5, "kalman", None)
+    trained = train_part(stream, 0.5, "kalman", ())
     abl = ablation(trained)
     global TRAIN_FRACTION
     keep, TRAIN_FRACTION = TRAIN_FRACTION, 0.5
     try:
-        return {"recorded": score(stream, trained, None), "training": {"status": trained[3].status}, "ablation": abl}
+        return {"recorded": score(stream, trained, ()), "training": {"status": trained[3].status}, "ablation": abl}
     finally:
         TRAIN_FRACTION = keep
 
 
-COLUMNS = ("fused", "fused_hopf", "heel_strike_timer", "ekf")
+COLUMNS = ("fused", "fused_hopf", "heel_strike_timer", "gait_event_timer", "ekf")
 
 
 def _fmt(x):
@@ -277,7 +280,7 @@ def targets(results: dict) -> list[str]:
             if variant not in r:
                 continue
             v = r[variant]
-            f, timer = v["fused"], v.get("heel_strike_timer")
+            f, timer, events = v["fused"], v.get("heel_strike_timer"), v.get("gait_event_timer")
             checks = []
             if variant == "recorded":
                 checks.append(("RMS <= 2.5 %", f["rms_pct"] <= 2.5))
@@ -285,6 +288,8 @@ def targets(results: dict) -> list[str]:
                 if timer:
                     checks.append(("RMS <= timer's", f["rms_pct"] <= timer["rms_pct"]))
                     checks.append(("median <= 1.5 x timer's", f["median_abs_pct"] <= 1.5 * timer["median_abs_pct"]))
+                if events:  # not a target of the issue: the timer on the fusion's own events
+                    checks.append(("RMS <= gait-event timer's", f["rms_pct"] <= events["rms_pct"]))
                 conv = v["convergence_strides"]["fused"]
                 checks.append(("settled (5 % for a stride) <= 3 strides", conv is not None and conv <= 3))
                 late = f.get("convergence_s")
@@ -300,6 +305,8 @@ def targets(results: dict) -> list[str]:
                 )
             elif timer:
                 checks.append(("RMS < timer's", f["rms_pct"] < timer["rms_pct"]))
+                if events:
+                    checks.append(("RMS < gait-event timer's", f["rms_pct"] < events["rms_pct"]))
             out.append(
                 f"{name} {variant}: " + ", ".join(f"{label} {'met' if ok else 'NOT met'}" for label, ok in checks)
             )
@@ -307,6 +314,7 @@ def targets(results: dict) -> list[str]:
 
 
 def main(argv=None) -> int:
+    inline_cpu_dispatch()  # the latency of a control loop (before any JAX computation)
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="one walk (GaCo01_01), no variants, no gaitmap")
     parser.add_argument("--recordings", help="comma-separated stems (default: every walk in physionet_gaitpdb)")
@@ -341,7 +349,7 @@ def main(argv=None) -> int:
     if first:
         print(
             f"\nlatency ({stems[0]}, 3 sensors, a sample per call): {first['with_heel_strikes_us']:.1f} us/sample with"
-            f" the heel-strike sensor, {first['without_heel_strikes_us']:.1f} without"
+            f" the four gait events, {first['without_heel_strikes_us']:.1f} without"
         )
     print("\n## targets (issue 15)")
     print("\n".join(f"- {line}" for line in targets(results)))

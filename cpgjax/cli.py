@@ -92,9 +92,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ph.add_argument(
         "--heel-strikes",
-        metavar="SENSOR",
-        help="the sensor whose load onsets are heel strikes, fused as phase-0 events and run by the timer"
-        " baseline (default: right_force for gaitpdb, none otherwise; 'none' disables)",
+        metavar="SENSOR[,SENSOR]",
+        help="foot-load sensors whose onsets (heel strikes) and offsets (foot-offs) are fused as gait events;"
+        " the first, the reference foot's, runs the timer baseline"
+        " (default: right_force,left_force for gaitpdb, none otherwise; 'none' disables)",
     )
     ph.add_argument("--time-col", default="time", help="the time column, seconds (default: %(default)s)")
     ph.add_argument("--sensors", help="comma-separated sensor columns (default: every other column)")

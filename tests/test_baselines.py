@@ -1,7 +1,7 @@
 """Baselines: the adaptive-frequency Hopf oscillator learns a drive's frequency (Righetti, Buchli &
 Ijspeert 2006); the Hilbert phase equals scipy's and a cosine's closed form; the online onset
-detector finds the offline detector's heel strikes; the heel-strike timer's phase is its closed
-form; the EKF locks onto a sensor's phase."""
+detector finds the offline detector's heel strikes; the heel-strike timer's phase and the
+gait-event timer's are their closed forms; the EKF locks onto a sensor's phase."""
 
 import equinox as eqx
 import jax
@@ -17,6 +17,7 @@ from cpgjax.phase.baselines import (
     adaptive_hopf_phases,
     adaptive_hopf_update,
     ekf_phases,
+    gait_event_timer,
     heel_strike_timer,
     hilbert_phase,
     onset_detector,
@@ -239,6 +240,33 @@ def test_heel_strike_timer_ignores_a_missed_strike_in_its_mean(x64):
     np.testing.assert_allclose(phase[after], 2 * np.pi * (t[after] - 5.0 - 0.0002) / 1.1, atol=1e-6)
 
 
+def test_gait_event_timer_restarts_at_each_event(x64):
+    """Two feet, the left's contacts half a stride after the right's; strides of 1 s, then a 1.5 s
+    one (a turn). After each contact the phase is its event's (0 or pi) plus 2 pi (t - t_event)
+    over the mean stride; over the long stride it is nearer the truth than the heel-strike
+    timer's (RMS 14 % of the stride against 19 % by the closed forms)."""
+    dt = 0.001
+    t = np.arange(0, 7.0, dt)
+    right = np.array([0.3, 1.3, 2.3, 3.8, 4.8, 5.8])
+    left = right[:-1] + 0.5 * np.diff(right)
+    loads = [_load(t, np.append(right, 20.0), stance=0.4), _load(t, np.append(left, 20.0), stance=0.4)]
+    bank = jax.tree.map(lambda *a: jnp.stack(a), *(onset_detector(x, min_interval_s=0.5) for x in loads))
+    timer = gait_event_timer(bank, np.array([0.0, np.pi]), 1.0)
+    phase = np.asarray(timer_phases(timer, t, np.stack(loads, -1)))
+    onset = 0.1 * 2 * dt  # the 10 % crossing of the rise
+    inside = (t > left[2] + dt) & (t < right[3])
+    expected = np.mod(np.pi + 2 * np.pi * (t[inside] - left[2] - onset), 2 * np.pi)
+    np.testing.assert_allclose(phase[inside], expected, atol=1e-6)
+    after = (t > right[1] + dt) & (t < left[1])
+    np.testing.assert_allclose(phase[after], 2 * np.pi * (t[after] - right[1] - onset), atol=1e-6)
+    long = (t > right[2] + dt) & (t < right[3])
+    truth = 2 * np.pi * (t[long] - right[2]) / 1.5
+    plain = np.asarray(timer_phases(heel_strike_timer(loads[0], 1.0), t, loads[0]))[long]
+    events_rms, plain_rms = (circular_rms_pct(phase_error(p, truth)) for p in (phase[long], plain))
+    assert events_rms == pytest.approx(14.4, abs=0.5) and plain_rms == pytest.approx(19.2, abs=0.5)
+    assert np.all(np.isnan(phase[t < right[0]]))
+
+
 def test_ekf_locks_onto_the_sensors_phase():
     """Two sensors that are known functions of the phase (a cosine and a skewed wave), with noise,
     at a cadence 10 % off the trained one: from a wrong start the EKF's phase error falls below
@@ -267,6 +295,7 @@ def test_ekf_locks_onto_the_sensors_phase():
         (lambda: onset_detector(np.arange(10.0), threshold=1.5), "threshold"),
         (lambda: heel_strike_timer(np.arange(10.0), 0.0), "period_s"),
         (lambda: heel_strike_timer(np.arange(10.0), 1.0, k=0), "k must be"),
+        (lambda: gait_event_timer(onset_detector(np.arange(10.0)), [0.0], 1.0), "of one length E >= 1"),
         (lambda: phase_ekf(np.ones((1, 64)), np.ones((1, 64)), 1.0), "do not vary"),
         (lambda: phase_ekf(np.ones((1, 8)), np.ones((1, 8)), 1.0), "M >= 17"),
     ],

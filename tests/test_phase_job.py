@@ -3,14 +3,17 @@ recomputed from phase.csv against a reference built here from the events) and er
 
 import csv
 import json
+import subprocess
+import sys
 
+import jax
 import numpy as np
 import pytest
 from helpers import data_dir
 
 from cpgjax.cli import main
 from cpgjax.gait import load_gaitpdb, synthetic_walk, write_events_csv, write_stream_csv
-from cpgjax.phase import SensorDroppedWarning
+from cpgjax.phase import SensorDroppedWarning, inline_cpu_dispatch
 
 
 def _reference(t, events):
@@ -92,7 +95,7 @@ def test_phase_job_on_a_csv_stream(walk_files, tmp_path, capsys):
         (["--data", "{data}.missing"], "GaitDataError: "),
         (["--sensors", "thigh,elbow"], "['elbow'] are not in the built-in walk"),
         (["--format", "gaitpdb"], "--format needs --data"),
-        (["--data", "{data}", "--heel-strikes", "toe"], "--heel-strikes 'toe' is not a sensor"),
+        (["--data", "{data}", "--heel-strikes", "toe"], "--heel-strikes ['toe'] are not sensors"),
         (["--data", "{data}", "--format", "gaitpdb"], "GaitDataError: "),
     ],
 )
@@ -131,7 +134,7 @@ def test_phase_job_without_a_usable_sensor_is_a_named_error(tmp_path, capsys):
 @pytest.mark.slow
 def test_phase_job_on_a_gaitpdb_walk(tmp_path, capsys):
     """``cpgjax phase --data GaCo01_01.txt --format gaitpdb`` with no other flag (40 % training):
-    every sensor trains, the heel strikes of the right foot are fused, the baselines run; the fused
+    every sensor trains, both feet's contacts and foot-offs are fused, the baselines run; the fused
     error recomputed from phase.csv matches the summary, stays under 3.5 % RMS (2.3 % measured at
     30 % training) and beats each single sensor and the offline Hilbert phase."""
     path = data_dir("physionet_gaitpdb") / "GaCo01_01.txt"
@@ -141,7 +144,15 @@ def test_phase_job_on_a_gaitpdb_walk(tmp_path, capsys):
     assert {s: v["status"] for s, v in summary["sensors"].items()} == dict.fromkeys(
         ("left_force", "right_force", "composite"), "ok"
     )
-    assert summary["heel_strikes"]["sensor"] == "right_force" and summary["heel_strikes"]["detections"] >= 25
+    gait_events = {(e["sensor"], e["edge"]): e for e in summary["heel_strikes"]}
+    assert set(gait_events) == {(f, e) for f in ("right_force", "left_force") for e in ("onset", "offset")}
+    assert all(e["detections"] >= 25 and 0 < e["sigma_rad"] < 0.3 for e in gait_events.values())
+    # the learnt phases are a walk's (fractions of the right foot's stride): the right heel strike
+    # at 0, the left at about a half, each foot off the ground at about 60 % of its own stride
+    cycle = {k: np.mod(e["offset_rad"] / (2 * np.pi), 1) for k, e in gait_events.items()}
+    assert min(cycle["right_force", "onset"], 1 - cycle["right_force", "onset"]) < 0.01
+    assert abs(cycle["left_force", "onset"] - 0.5) < 0.05
+    assert 0.55 < cycle["right_force", "offset"] < 0.68 and 0.05 < cycle["left_force", "offset"] < 0.18
     fused = summary["phase_error"]["fused"]
     with (out / "phase.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -152,7 +163,21 @@ def test_phase_job_on_a_gaitpdb_walk(tmp_path, capsys):
     )
     assert fused["rms_pct"] < 3.5
     comparison = summary["comparison"]
-    assert {"heel_strike_timer", "ekf", "fused_hopf", "adaptive_hopf.composite", "hilbert.composite"} <= set(comparison)
+    assert {"heel_strike_timer", "gait_event_timer", "ekf", "fused_hopf", "hilbert.composite"} <= set(comparison)
     for s in ("left_force", "right_force", "composite"):
         assert fused["rms_pct"] < summary["phase_error"][s]["rms_pct"]
         assert fused["rms_pct"] < comparison[f"hilbert.{s}"]["rms_pct"]
+
+
+def test_inline_cpu_dispatch_applies_before_the_first_computation():
+    """In a fresh process it turns JAX's asynchronous CPU dispatch off; once the CPU backend runs
+    (as in this test session) it changes nothing and says so."""
+    script = (
+        "import jax; from cpgjax.phase import inline_cpu_dispatch; "
+        "print(inline_cpu_dispatch(), jax.config.read('jax_cpu_enable_async_dispatch'))"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["True", "False"]
+    jax.numpy.zeros(1).block_until_ready()  # the backend runs
+    assert jax.config.read("jax_cpu_enable_async_dispatch") and inline_cpu_dispatch() is False
+    assert jax.config.read("jax_cpu_enable_async_dispatch")

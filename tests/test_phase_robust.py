@@ -44,7 +44,7 @@ def _training_signals(seconds=30.0, seed=0):
 def trained():
     walk, x, names = _training_signals()
     with pytest.warns(SensorDroppedWarning) as record:
-        est, training = train_estimator(walk.t, x, names, events=walk.events, strike_sensor="pressure")
+        est, training = train_estimator(walk.t, x, names, events=walk.events, strike_sensors=("pressure",))
     return est, training, [str(w.message) for w in record]
 
 
@@ -58,9 +58,37 @@ def test_training_drops_unusable_channels(trained):
     assert all(training.status[s] == "ok" for s in SENSORS)
     assert any("'constant' dropped: constant signal" in m for m in messages)
     assert any("'dead' dropped" in m for m in messages)
-    assert training.strike is not None and training.strike["detections"] >= 20
+    onset, offset = training.strike  # the pressure's onsets and offsets, two gait events
+    assert (onset["edge"], offset["edge"]) == ("onset", "offset") and onset["sensor"] == offset["sensor"] == "pressure"
+    assert onset["detections"] >= 20 and offset["detections"] >= 20
     # the composite's onset is not exactly the heel strike: its spread is learnt (about 0.33 rad)
-    assert 0 < training.strike["sigma_rad"] < 0.6 and abs(training.strike["offset_rad"]) < np.pi
+    assert 0 < onset["sigma_rad"] < 0.6 and abs(onset["offset_rad"]) < np.pi
+    assert est.strike_channel == (2, 2) and est.strike_sign == (1.0, -1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("robust")
+def test_gait_events_are_phase_measurements(trained):
+    """With the continuous sensors made uninformative (SD 100 rad), only the pressure's onsets and
+    offsets inform the fusion: on a new walk the fused phase follows the reference within 0.05 rad
+    RMS with both, is worse with the onsets alone (SD 0.33 rad against the offsets' 0.05) and
+    drifts without any (measured: 0.021, 0.069, 0.25 rad); ``with_events`` keeps the events
+    asked for."""
+    est, _, _ = trained
+    walk = synthetic_walk(30.0, cadence="natural", seed=3)
+    blind = dataclasses.replace(est, fusion=dataclasses.replace(est.fusion, sigma=100.0 + 0 * est.fusion.sigma))
+    reference = walk.reference_phase()
+    late = (walk.t > 5.0) & np.isfinite(reference)
+    rms = {}
+    for events in ((0, 1), (0,), ()):
+        phase = np.asarray(estimate(blind.with_events(events), walk.t, walk.array(SENSORS)).phase)
+        rms[events] = float(np.sqrt(np.mean(np.angle(np.exp(1j * (phase - reference)))[late] ** 2)))
+    assert rms[0, 1] < 0.05 and rms[0, 1] < 0.5 * rms[0,] and rms[0,] < 0.5 * rms[()], rms
+    only = est.with_events((1,))
+    assert only.strike_channel == (2,) and only.strike_sign == (-1.0,) and only.strike_offset.shape == (1,)
+    assert est.with_events(()).strike is None
+    with pytest.raises(ValueError, match=r"\(5,\) are not all indices of the 2 gait events"):
+        est.with_events((5,))
 
 
 @pytest.mark.slow

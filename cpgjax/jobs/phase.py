@@ -26,6 +26,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -37,12 +38,13 @@ from ..phase.baselines import (
     AdaptiveHopf,
     adaptive_hopf_phases,
     ekf_phases,
+    gait_event_timer,
     heel_strike_timer,
     hilbert_phase,
     phase_ekf,
     timer_phases,
 )
-from ..phase.estimator import FUSIONS, estimate, realtime, train_estimator
+from ..phase.estimator import FUSIONS, estimate, inline_cpu_dispatch, realtime, train_estimator
 from ..phase.fusion import confidence_weights, hopf_from_statistics, kalman_from_statistics
 from ..phase.sensor import cycle_templates
 from ..plot.phase import figures
@@ -52,15 +54,19 @@ SETTLE_STRIDES = 2  # errors are counted from this many (median training) stride
 BUILTIN_DURATION_S = 90.0
 LATENCY_SAMPLES = 2000
 FORMATS = ("csv", "gaitpdb")
-#: the heel-strike sensor of a format: the reference foot's force (its onsets are the events)
-HEEL_STRIKE_SENSOR = {"gaitpdb": "right_force"}
+#: the foot-load sensors of a format, whose contacts and foot-offs are fused as gait events; the
+#: first is the reference foot's (its onsets are the reference events), which the timer reads
+HEEL_STRIKE_SENSORS = {"gaitpdb": ("right_force", "left_force")}
 #: how each baseline runs: the offline Hilbert phase sees the whole recording
 BASELINES = {
     "heel_strike_timer": "online, causal: time since the last detected heel strike over the mean of the last 3 strides",
+    "gait_event_timer": "online, causal: the heel-strike timer restarted at every gait event the fusion reads"
+    " (each foot's contacts and foot-offs), at the event's phase learnt on the training part",
     "ekf": "online, causal: EKF on (phase, phase rate), each sensor read through its mean training stride",
     "adaptive_hopf": "online, causal: adaptive-frequency Hopf oscillator per sensor",
     "hilbert": "offline, non-causal reference: phase of the analytic signal of the whole recording",
 }
+TIMERS = ("heel_strike_timer", "gait_event_timer")  # baselines that need gait events
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,15 +148,17 @@ def compute(
     train_fraction: float = 0.4,
     fusion: str = "kalman",
     format: str | None = None,
-    heel_strikes: str | None = None,
+    heel_strikes: Sequence[str] | str | None = None,
     stream: SensorStream | None = None,
 ) -> PhaseRun:
     """Load (or build) the stream, train, estimate online over the test part, evaluate.
 
     ``format``: ``"csv"`` (default) or ``"gaitpdb"`` (:func:`cpgjax.gait.load_gaitpdb`);
-    ``heel_strikes``: the sensor whose load onsets are heel strikes (a heel-strike sensor of the
-    fusion and the timer baseline's input; default the format's, ``right_force`` for gaitpdb;
-    ``"none"``: without); ``stream``: a :class:`SensorStream` instead of ``data``."""
+    ``heel_strikes``: the foot-load sensors (names, or one comma-separated string) whose onsets
+    (heel strikes) and offsets (foot-offs) are gait events of the fusion, the first the reference
+    foot's, read by the heel-strike timer baseline (default the format's, ``right_force`` and
+    ``left_force`` for gaitpdb; ``"none"``: without);
+    ``stream``: a :class:`SensorStream` instead of ``data``."""
     t_start = time.perf_counter()
     if fusion not in FUSIONS:
         raise UsageError(f"phase: --fusion must be one of {FUSIONS}, got {fusion!r}")
@@ -189,16 +197,20 @@ def compute(
     else:
         stream, change = load_stream_csv(data, time_col=time_col, sensors=sensors, events=events), None
     if heel_strikes is None:
-        heel_strikes = HEEL_STRIKE_SENSOR.get(format or "csv")
-        heel_strikes = heel_strikes if heel_strikes in stream.signals else None
+        heel_strikes = tuple(s for s in HEEL_STRIKE_SENSORS.get(format or "csv", ()) if s in stream.signals)
     elif heel_strikes == "none":
-        heel_strikes = None
-    elif heel_strikes not in stream.signals:
-        raise UsageError(f"phase: --heel-strikes {heel_strikes!r} is not a sensor ({', '.join(stream.sensors)})")
+        heel_strikes = ()
+    else:
+        heel_strikes = tuple(heel_strikes.split(",")) if isinstance(heel_strikes, str) else tuple(heel_strikes)
+        unknown = [s for s in heel_strikes if s not in stream.signals]
+        if unknown or not heel_strikes:
+            raise UsageError(
+                f"phase: --heel-strikes {unknown or heel_strikes} are not sensors ({', '.join(stream.sensors)})"
+            )
     return _compute_stream(stream, change, data, train_fraction, fusion, heel_strikes, t_start)
 
 
-def train_part(stream: SensorStream, train_fraction: float, fusion: str, heel_strikes: str | None):
+def train_part(stream: SensorStream, train_fraction: float, fusion: str, heel_strikes: Sequence[str]):
     """The training stage of the job on the first ``train_fraction`` of ``stream``:
     ``(train, test, estimator, training)``."""
     try:
@@ -211,7 +223,7 @@ def train_part(stream: SensorStream, train_fraction: float, fusion: str, heel_st
         stream.sensors,
         events=None if train.events is None or train.events.size < 3 else train.events,
         fusion=fusion,
-        strike_sensor=heel_strikes,
+        strike_sensors=heel_strikes,
     )
     return train, test, est, training
 
@@ -240,9 +252,13 @@ def _compute_stream(
     )
     ekf = phase_ekf(np.concatenate(mean), np.concatenate(spread), training.period_s)
     online = {"ekf": np.asarray(ekf_phases(ekf, test.t, samples), float)}
-    if heel_strikes is not None:
-        timer = heel_strike_timer(train.signals[heel_strikes], training.period_s)
-        online["heel_strike_timer"] = np.asarray(timer_phases(timer, test.t, test.signals[heel_strikes]), float)
+    if heel_strikes:
+        foot = heel_strikes[0]
+        timer = heel_strike_timer(train.signals[foot], training.period_s)
+        online["heel_strike_timer"] = np.asarray(timer_phases(timer, test.t, test.signals[foot]), float)
+    if est.strike is not None:
+        timer = gait_event_timer(est.strike, est.strike_offset, training.period_s)
+        online["gait_event_timer"] = np.asarray(timer_phases(timer, test.t, est.event_signals(samples)), float)
     latency = _latency_us(est, test, sensors) if latency else None
     has_events = test.events is not None and test.events.size >= 2
     reference = test.reference_phase() if has_events else None
@@ -277,7 +293,7 @@ def _compute_stream(
             **dropped,
         },
         "heel_strikes": None if training.strike is None else training.strike,
-        "baselines": {k: v for k, v in BASELINES.items() if k != "heel_strike_timer" or heel_strikes is not None},
+        "baselines": {k: v for k, v in BASELINES.items() if k in online or k not in TIMERS},
         "training": {
             "t0_s": float(train.t[0]),
             "t1_s": float(train.t[-1]),
@@ -290,6 +306,7 @@ def _compute_stream(
         "test": {"t0_s": float(test.t[0]), "t1_s": float(test.t[-1]), "samples": int(test.t.size)},
         "fusion": fusion,
         "latency_us_per_sample": latency,
+        "cpu_dispatch": "asynchronous" if jax.config.read("jax_cpu_enable_async_dispatch") else "inline",
     }
     if reference is not None:
 
@@ -370,7 +387,10 @@ def run(out: str | Path, **kwargs) -> dict:
 
 
 def main(args) -> dict:
-    """``cpgjax phase``: the summary's headline keys."""
+    """``cpgjax phase``: the summary's headline keys. The CPU computations run inline
+    (:func:`~cpgjax.phase.inline_cpu_dispatch`), as in a control loop, so that the measured
+    latency is a controller's."""
+    inline_cpu_dispatch()
     summary = run(
         args.out,
         data=args.data,

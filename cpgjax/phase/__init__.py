@@ -25,6 +25,7 @@ from .estimator import (
     Training,
     cycle_starts,
     estimate,
+    inline_cpu_dispatch,
     realtime,
     train_estimator,
 )
@@ -57,6 +58,7 @@ __all__ = [
     "observer_state",
     "observer_step",
     "phase_statistics",
+    "inline_cpu_dispatch",
     "realtime",
     "train_estimator",
 ]

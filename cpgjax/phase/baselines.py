@@ -4,7 +4,8 @@ Hopf oscillator; offline (non-causal), the Hilbert transform.
 
 - :class:`HeelStrikeTimer` (:func:`heel_strike_timer`, :func:`timer_init`, :func:`timer_update`,
   :func:`timer_phases`): time since the last heel strike over the mean of the last ``k`` stride
-  durations, heel strikes from a causal :class:`OnsetDetector`.
+  durations, heel strikes from a causal :class:`OnsetDetector`; :func:`gait_event_timer`, the
+  same restarted at every gait event (both feet's contacts and foot-offs) at its learnt phase.
 - :class:`PhaseEKF` (:func:`phase_ekf`, :func:`ekf_init`, :func:`ekf_update`, :func:`ekf_phases`):
   an extended Kalman filter on ``(phi, omega)``, each sensor read through its mean training stride.
 
@@ -46,6 +47,7 @@ __all__ = [
     "ekf_init",
     "ekf_phases",
     "ekf_update",
+    "gait_event_timer",
     "heel_strike_timer",
     "hilbert_phase",
     "onset_detector",
@@ -251,36 +253,60 @@ class HeelStrikeTimer(eqx.Module):
     held at ``2 pi * 0.999`` once a stride runs over (a missed heel strike); a stride enters the
     mean only if it lies within ``[0.5, 2]`` of the current mean (a missed or doubled strike would
     halve or double it). ``period_s`` seeds the mean (the training strides'), so it runs from the
-    first detected heel strike on; before it the phase is NaN. Heel strikes come from the
-    :class:`OnsetDetector` on one signal (a foot's force, a gyroscope channel)."""
+    first detected heel strike on; before it the phase is NaN. Heel strikes come from an
+    :class:`OnsetDetector` on one signal (a foot's force, a gyroscope channel).
+
+    With more gait events (:func:`gait_event_timer`: both feet's contacts and foot-offs), the
+    timer restarts at every one: ``phase_e + 2 pi (t - t_e) / T_mean`` from the latest event
+    ``e``, ``phase_e`` its phase learnt on training data, held once a stride has passed since it;
+    the strides are still timed by the first event (the reference foot's heel strikes). (Holding
+    at the next event's phase instead does worse on real walks: an event lost with its foot's
+    sensor then stops the phase for most of a stride.) ``detector`` is a bank with leading axis ``E``
+    (one per event), ``phase`` ``(E,)`` rad."""
 
     detector: OnsetDetector
+    phase: Array
     period_s: Array
     k: int = eqx.field(static=True)
 
 
 class TimerState(NamedTuple):
-    onset: OnsetState
+    onset: OnsetState  # per event, leading axis E
     durations: Array  # (k,) the last k accepted stride durations (s), oldest first
 
 
 def timer_init(timer: HeelStrikeTimer, t0, y0) -> TimerState:
-    onset = onset_init(timer.detector, t0, y0)
+    """The state before the samples ``y0`` ``(E,)`` of the events' signals at ``t0`` (s)."""
+    onset = jax.vmap(onset_init, in_axes=(0, None, 0))(timer.detector, t0, y0)
     return TimerState(onset=onset, durations=jnp.full(timer.k, timer.period_s, onset.y.dtype))
 
 
 def timer_update(timer: HeelStrikeTimer, state: TimerState, t, y) -> tuple[TimerState, Array]:
-    """One sample ``y`` of the heel-strike signal at ``t`` (s): ``(state, phase)``, the phase in
-    ``[0, 2 pi)`` rad (NaN before the first heel strike)."""
-    previous = state.onset.last
-    onset, fired, last = onset_update(timer.detector, state.onset, t, y)
+    """One sample ``y`` ``(E,)`` of the events' signals at ``t`` (s): ``(state, phase)``, the
+    phase in ``[0, 2 pi)`` rad (NaN before the first event)."""
+    previous = state.onset.last[0]
+    onset, fired, last = jax.vmap(onset_update, in_axes=(0, 0, None, 0))(timer.detector, state.onset, t, y)
     mean = jnp.mean(state.durations)
-    duration = last - previous
-    accept = fired & jnp.isfinite(previous) & (duration > 0.5 * mean) & (duration < 2 * mean)
+    duration = last[0] - previous
+    accept = fired[0] & jnp.isfinite(previous) & (duration > 0.5 * mean) & (duration < 2 * mean)
     durations = jnp.where(accept, jnp.concatenate([state.durations[1:], duration[None]]), state.durations)
-    fraction = jnp.clip((jnp.asarray(t, last.dtype) - last) / jnp.mean(durations), 0.0, 0.999)
-    phase = jnp.where(jnp.isfinite(last), 2 * jnp.pi * fraction, jnp.nan)
-    return TimerState(onset=onset, durations=durations), phase
+    latest = jnp.argmax(last)
+    since = jnp.asarray(t, last.dtype) - last[latest]
+    fraction = jnp.clip(since / jnp.mean(durations), 0.0, 0.999)
+    phase = jnp.mod(timer.phase[latest] + 2 * jnp.pi * fraction, 2 * jnp.pi)
+    return TimerState(onset=onset, durations=durations), jnp.where(jnp.isfinite(last[latest]), phase, jnp.nan)
+
+
+def _check_timer(period_s: float, k: int, name: str) -> None:
+    if not isinstance(k, int) or k < 1:
+        raise ValueError(f"{name}: k must be an integer >= 1, got {k!r}")
+    if not (math.isfinite(period_s) and period_s > 0):
+        raise ValueError(f"{name}: period_s must be > 0 seconds, got {period_s}")
+
+
+def _timer(detectors, phases, period_s: float, k: int) -> HeelStrikeTimer:
+    bank = jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x, float) for x in a]), *detectors)
+    return HeelStrikeTimer(detector=bank, phase=jnp.asarray(phases, float), period_s=jnp.asarray(float(period_s)), k=k)
 
 
 def heel_strike_timer(
@@ -291,20 +317,34 @@ def heel_strike_timer(
     with the training strides' median ``period_s``. ``k = 3`` strides: long enough to average the
     stride-to-stride jitter (2-3 % in healthy adults), short enough to follow a change of pace
     within a few strides."""
-    if not isinstance(k, int) or k < 1:
-        raise ValueError(f"heel_strike_timer: k must be an integer >= 1, got {k!r}")
-    if not (math.isfinite(period_s) and period_s > 0):
-        raise ValueError(f"heel_strike_timer: period_s must be > 0 seconds, got {period_s}")
+    _check_timer(period_s, k, "heel_strike_timer")
     detector = onset_detector(signal_train, threshold=threshold, min_interval_s=min_interval_s)
-    return HeelStrikeTimer(detector=detector, period_s=jnp.asarray(float(period_s)), k=k)
+    return _timer([detector], [0.0], period_s, k)
+
+
+def gait_event_timer(detectors: OnsetDetector, phases, period_s: float, *, k: int = 3) -> HeelStrikeTimer:
+    """The timer restarted at every gait event: ``detectors`` a bank (leading axis ``E``, the
+    reference foot's heel strikes first), ``phases`` ``(E,)`` the events' phases (rad); e.g. a
+    trained :class:`~cpgjax.phase.PhaseEstimator`'s ``strike`` and ``strike_offset``, read with
+    :meth:`~cpgjax.phase.PhaseEstimator.event_signals`."""
+    _check_timer(period_s, k, "gait_event_timer")
+    n = np.shape(phases)[0] if np.ndim(phases) == 1 else 0
+    if n == 0 or np.shape(detectors.onset) != (n,):
+        raise ValueError(
+            f"gait_event_timer: need a detector bank and phases of one length E >= 1, got "
+            f"{np.shape(detectors.onset)} and {np.shape(phases)}"
+        )
+    return _timer([jax.tree.map(lambda a, e=e: a[e], detectors) for e in range(n)], phases, period_s, k)
 
 
 @eqx.filter_jit
-def timer_phases(timer: HeelStrikeTimer, t, signal) -> Array:
-    """:func:`timer_update` over a recording: ``t`` ``(T,)`` s, ``signal`` ``(T,)``; phases ``(T,)``."""
-    t, signal = jnp.asarray(t), jnp.asarray(signal, jnp.result_type(float))
-    state = timer_init(timer, t[0], signal[0] * jnp.nan)
-    return lax.scan(lambda s, ts: timer_update(timer, s, *ts), state, (t, signal))[1]
+def timer_phases(timer: HeelStrikeTimer, t, signals) -> Array:
+    """:func:`timer_update` over a recording: ``t`` ``(T,)`` s, ``signals`` ``(T, E)`` (or ``(T,)``
+    for one event); phases ``(T,)``."""
+    t = jnp.asarray(t)
+    signals = jnp.asarray(signals, jnp.result_type(float)).reshape(t.shape[0], -1)
+    state = timer_init(timer, t[0], signals[0] * jnp.nan)
+    return lax.scan(lambda s, ts: timer_update(timer, s, *ts), state, (t, signals))[1]
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import equinox as eqx
@@ -70,6 +70,7 @@ __all__ = [
     "Training",
     "cycle_starts",
     "estimate",
+    "inline_cpu_dispatch",
     "realtime",
     "train_estimator",
 ]
@@ -138,7 +139,13 @@ class PhaseEstimator(eqx.Module):
     paper, ``sum_h a_h cos(h phi) + b_h sin(h phi)``: the isochron phase of a model whose cycle
     is not the signal's exact waveform runs unevenly along the stride (faster in some parts,
     slower in others, the same in every stride); the training stage fits that correction
-    against the reference. ``H = 0`` is the paper's read-out."""
+    against the reference. ``H = 0`` is the paper's read-out.
+
+    Gait events (``E`` of them, none by default): ``strike`` a bank of
+    :class:`~cpgjax.phase.baselines.OnsetDetector` (leading axis ``E``), each reading sensor
+    ``strike_channel[e]`` times ``strike_sign[e]`` (+1: a load's onset, a foot contact; -1: its
+    offset, a foot-off). Each detection is a phase measurement of the Kalman fusion,
+    ``strike_offset[e]`` (rad) at the detected instant with SD ``strike_sigma[e]``."""
 
     sensors: SensorModel
     gain: Array
@@ -150,7 +157,8 @@ class PhaseEstimator(eqx.Module):
     strike: OnsetDetector | None = None
     strike_offset: Array | float = 0.0
     strike_sigma: Array | float = 1.0
-    strike_channel: int = eqx.field(static=True, default=-1)
+    strike_channel: tuple[int, ...] = eqx.field(static=True, default=())
+    strike_sign: tuple[float, ...] = eqx.field(static=True, default=())
 
     def _sensor_phases(self, z, y):
         x_hat = observer_state(z, y, self.sensors.oscillator, self.gain)
@@ -166,8 +174,31 @@ class PhaseEstimator(eqx.Module):
         valid = jnp.isfinite(sample) & (jnp.abs(y) <= SAMPLE_CLIP)
         return jnp.where(valid, y, 0.0), valid
 
-    def _strike_signal(self, sample):
-        return jnp.asarray(sample, self.gain.dtype)[max(self.strike_channel, 0)]
+    def with_events(self, keep) -> PhaseEstimator:
+        """This estimator with only the gait events ``keep`` (indices into its events, in the order
+        of ``Training.strike``); ``()``: none."""
+        keep = tuple(int(k) for k in keep)
+        if any(not 0 <= k < len(self.strike_channel) for k in keep):
+            raise ValueError(f"with_events: {keep} are not all indices of the {len(self.strike_channel)} gait events")
+        if not keep:
+            return dataclasses.replace(self, strike=None, strike_channel=(), strike_sign=())
+        index = np.asarray(keep)
+        return dataclasses.replace(
+            self,
+            strike=jax.tree.map(lambda a: a[index], self.strike),
+            strike_offset=self.strike_offset[index],
+            strike_sigma=self.strike_sigma[index],
+            strike_channel=tuple(self.strike_channel[k] for k in keep),
+            strike_sign=tuple(self.strike_sign[k] for k in keep),
+        )
+
+    def event_signals(self, samples):
+        """The gait-event detectors' inputs ``(..., E)`` of samples ``(..., S)``: each event's
+        channel times its sign (+1: a load onset, -1: a load offset)."""
+        samples = jnp.asarray(samples, self.gain.dtype)
+        return jnp.stack(
+            [sign * samples[..., k] for k, sign in zip(self.strike_channel, self.strike_sign, strict=True)], -1
+        )
 
     def init(self, t0, sample) -> EstimatorState:
         """The state at time ``t0`` (s) from the first sample ``(S,)`` (NaN: missing)."""
@@ -180,7 +211,12 @@ class PhaseEstimator(eqx.Module):
             kalman_init(self.fusion, start) if isinstance(self.fusion, KalmanFusion) else hopf_init(self.fusion, start)
         )
         t_valid = jnp.where(valid, t0, -jnp.inf)
-        strike = onset_init(self._detector(), t0, self._strike_signal(sample) if self.strike_channel >= 0 else jnp.nan)
+        if self.strike is None:  # a placeholder state of a detector that never fires
+            dtype = self.gain.dtype
+            idle = OnsetDetector(*(jnp.asarray(v, dtype) for v in (jnp.inf, -jnp.inf, 1.0)))
+            strike = onset_init(idle, t0, jnp.nan)
+        else:
+            strike = jax.vmap(onset_init, in_axes=(0, None, 0))(self.strike, t0, self.event_signals(sample))
         return EstimatorState(
             t=t0,
             z=z,
@@ -189,16 +225,6 @@ class PhaseEstimator(eqx.Module):
             since=jnp.zeros_like(y),
             fusion=fusion,
             strike=strike,
-        )
-
-    def _detector(self) -> OnsetDetector:
-        if self.strike is not None:
-            return self.strike
-        dtype = self.gain.dtype
-        return OnsetDetector(
-            onset=jnp.asarray(jnp.inf, dtype),
-            rearm=jnp.asarray(-jnp.inf, dtype),
-            min_interval_s=jnp.asarray(1.0, dtype),
         )
 
     def update(self, state: EstimatorState, t, sample) -> tuple[EstimatorState, Estimate]:
@@ -218,16 +244,22 @@ class PhaseEstimator(eqx.Module):
         phases, x_hat = self._sensor_phases(z, y)
         ready = valid & (since >= self.warmup_s)
         dt = t - state.t
-        if self.strike_channel >= 0:
-            strike, fired, when = onset_update(self._detector(), state.strike, t, self._strike_signal(sample))
+        if self.strike is None:
+            strike, fired, when = state.strike, jnp.zeros(0, bool), jnp.zeros(0, dt.dtype)
         else:
-            strike, fired, when = state.strike, jnp.asarray(False), t
+            detect = jax.vmap(onset_update, in_axes=(0, 0, None, 0))
+            strike, fired, when = detect(self.strike, state.strike, t, self.event_signals(sample))
         if isinstance(self.fusion, KalmanFusion):
             fusion, phase = kalman_update(self.fusion, state.fusion, dt, phases, ready)
-            # a heel strike is a phase measurement: strike_offset at the (interpolated) instant it
-            # was detected, carried to now at the filter's rate
-            event_phase = self.strike_offset + fusion.x[1] * (t - when)
-            fusion, phase = kalman_correct(fusion, event_phase, jnp.asarray(self.strike_sigma, dt.dtype) ** 2, fired)
+            # a gait event is a phase measurement: its learnt phase at the (interpolated) instant
+            # it was detected, carried to now at the filter's rate; one scalar update per event
+            # (a selection of the fired one, with a cumsum or where-chains, ran 3-4x slower on
+            # the CPU for 3-5 events)
+            offset = jnp.asarray(self.strike_offset, dt.dtype)
+            variances = jnp.asarray(self.strike_sigma, dt.dtype) ** 2
+            for e in range(fired.shape[0]):
+                event_phase = offset[e] + fusion.x[1] * (t - when[e])
+                fusion, phase = kalman_correct(fusion, event_phase, variances[e], fired[e])
             omega = fusion.x[1]
         else:
             fusion, phase = hopf_update(self.fusion, state.fusion, dt, phases, ready)
@@ -288,6 +320,22 @@ def realtime(estimator: PhaseEstimator) -> Realtime:
     return Realtime(init=init, step=step)
 
 
+def inline_cpu_dispatch() -> bool:
+    """Run this process's CPU computations inline, on the calling thread (JAX's
+    ``jax_cpu_enable_async_dispatch`` off), as a control loop that sends one sample per call and
+    reads the phase back wants: with asynchronous dispatch each call hands its computation to a
+    worker thread, and on a 2-core CPU the four gait events' update took 34-38 us per sample
+    against 11-12 us inline (``benchmarks/bench_phase_real.py``). The CPU client reads the setting
+    when it is created, so call it before the first JAX computation; returns whether it took
+    effect (False once the CPU backend runs, as in a test session)."""
+    from jax._src import xla_bridge  # JAX has no public test for a backend that already runs
+
+    if xla_bridge.backends_are_initialized():
+        return not jax.config.read("jax_cpu_enable_async_dispatch")
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    return True
+
+
 def cycle_starts(t, signal, smooth_s: float = 0.1) -> np.ndarray:
     """Phase zero of streams without heel-strike events: where ``signal`` (``(T,)``, NaN allowed,
     interpolated over) rises through the middle of its range after a moving average over
@@ -313,8 +361,8 @@ class Training:
     ready), the :class:`~cpgjax.phase.fusion.PhaseStatistics` of their errors against the reference
     (Sigma_2), the median stride period (s), the strides averaged into the templates, and
     ``status``: for every sensor given, ``"ok"`` or ``"dropped: <reason>"`` (the kept ones are the
-    estimator's ``names``); ``strike`` the heel-strike sensor's learnt offset and sigma (rad) and
-    its online detections on the training part, or None."""
+    estimator's ``names``); ``strike``: for each gait event (a strike sensor's edge) its learnt
+    offset and sigma (rad) and its online detections on the training part, or None."""
 
     fit: SensorFit
     events: np.ndarray
@@ -369,7 +417,7 @@ def train_estimator(
     q: float | None = None,
     max_gap_s: float = 0.1,
     calibration_harmonics: int = 3,
-    strike_sensor: str | None = None,
+    strike_sensors: Sequence[str] = (),
     config=SENSOR_FIT,
 ) -> tuple[PhaseEstimator, Training]:
     """Train a :class:`PhaseEstimator` on a recording: times ``(T,)`` s, ``signals`` ``(T, S)``
@@ -380,10 +428,11 @@ def train_estimator(
     process noise (Sigma_1, rad^2/s^3; default of :func:`kalman_from_statistics`);
     ``calibration_harmonics``: harmonics of each sensor's phase correction (0: the paper's plain
     isochron phase; see :class:`PhaseEstimator`), fitted by least squares to the reference
-    phase over the training samples. ``strike_sensor``: a sensor (one of ``names``) whose load
-    onsets are heel strikes (a foot's force): detected online (:class:`~cpgjax.phase.baselines.OnsetDetector`),
-    each is a phase measurement for the Kalman fusion, its phase at the event and its SD
-    learnt from the training events (the Hopf fusion ignores it).
+    phase over the training samples. ``strike_sensors``: sensors (of ``names``) that are a
+    foot's load, whose onsets are its contacts (heel strikes) and offsets its foot-offs: each
+    edge is detected online (:class:`~cpgjax.phase.baselines.OnsetDetector`, :data:`EDGES`) and
+    every detection is a phase measurement for the Kalman fusion, its phase at the event and its
+    SD learnt from the training part (the Hopf fusion ignores them).
 
     Every sensor is checked and one that fails is dropped with a :class:`SensorDroppedWarning`
     naming it and the reason (``Training.status``): more than half its samples missing, a
@@ -407,8 +456,12 @@ def train_estimator(
     names = tuple(names)
     if len(names) != signals.shape[1]:
         raise ValueError(f"train_estimator: {len(names)} names for {signals.shape[1]} signals")
-    if strike_sensor is not None and strike_sensor not in names:
-        raise ValueError(f"train_estimator: strike_sensor {strike_sensor!r} is not one of the sensors {names}")
+    if isinstance(strike_sensors, str):
+        raise ValueError(f"train_estimator: strike_sensors must be a sequence of sensor names, got {strike_sensors!r}")
+    strike_sensors = tuple(strike_sensors)
+    unknown = [name for name in strike_sensors if name not in names]
+    if unknown:
+        raise ValueError(f"train_estimator: strike_sensors {unknown} are not among the sensors {names}")
     if t.size < 16 or not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
         raise PhaseTrainingError(f"phase training: need >= 16 strictly increasing finite sample times, got {t.size}")
     status = {}
@@ -456,7 +509,7 @@ def train_estimator(
     sensor_fit, kept = _subset_fit(sensor_fit, ok), [kept[j] for j in ok]
     est, phases, stats, strike = _calibrated(
         t, signals, names, kept, events, sensor_fit, period, status, gain_per_omega, max_gap_s,
-        calibration_harmonics, strike_sensor,
+        calibration_harmonics, strike_sensors,
     )  # fmt: skip
     kept_names = est.names
     sensor_fit = _subset_fit(sensor_fit, [kept.index(names.index(n)) for n in kept_names])
@@ -493,7 +546,7 @@ def _subset_fit(fit: SensorFit, keep) -> SensorFit:
 
 
 def _calibrated(
-    t, signals, names, kept, events, sensor_fit, period, status, gain_per_omega, max_gap_s, harmonics, strike_sensor
+    t, signals, names, kept, events, sensor_fit, period, status, gain_per_omega, max_gap_s, harmonics, strike_sensors
 ):
     """The observers run over the training data, each sensor's phase aligned and calibrated to
     the reference, its statistics; sensors without any dropped. Returns the estimator (kept
@@ -558,39 +611,61 @@ def _calibrated(
         sensor_fit = _subset_fit(sensor_fit, keep)
         kept = [kept[j] for j in keep]
     strike = None
-    if strike_sensor is not None and strike_sensor in sub:
-        est, strike = _with_strikes(est, t, x, events, period, sub.index(strike_sensor))
+    channels = [sub.index(name) for name in strike_sensors if name in sub]
+    if channels:
+        est, strike = _with_strikes(est, t, x, events, period, channels)
     return est, phases, stats, strike
 
 
-def _with_strikes(est: PhaseEstimator, t, x, events, period, channel):
-    """The heel-strike sensor: its onset detector learnt on the training signal, the reference
-    phase at its online detections (their circular mean: ``strike_offset``; their SD, at least one
-    sample's share of the stride: ``strike_sigma``)."""
-    signal = x[:, channel]
-    detector = onset_detector(signal, min_interval_s=0.5 * period)
-    state = onset_init(detector, t[0], np.nan)
+#: each strike sensor's gait events: (name, sign, threshold of :func:`onset_detector`): the load's
+#: onset (a foot contact: rising through 10 % of its range) and its offset (a foot-off: falling
+#: through 10 % of it, an onset of the negated signal at 90 % of its range)
+EDGES = (("onset", 1.0, 0.1), ("offset", -1.0, 0.9))
 
-    def step(s, ty):
-        s, f, w = onset_update(detector, s, *ty)
-        return s, (f, w)
 
-    _, (fired, when) = jax.lax.scan(step, state, (jnp.asarray(t), jnp.asarray(signal, jnp.result_type(float))))
-    detections = np.asarray(when)[np.asarray(fired)]
-    ref = reference_phase(detections, events) if detections.size else np.zeros(0)
-    ref = ref[np.isfinite(ref)]
+def _with_strikes(est: PhaseEstimator, t, x, events, period, channels):
+    """The gait-event sensors: for each channel in ``channels``, an online detector of its load's
+    onsets and one of its offsets (:data:`EDGES`), their levels learnt on the training signal; each
+    event's ``strike_offset`` is the circular mean of the reference phase at its online detections
+    on the training part, ``strike_sigma`` their SD (at least one sample's share of the stride;
+    pi, a weak measurement, with fewer than 3 detections)."""
     floor = 2 * np.pi * float(np.median(np.diff(t))) / period
-    if ref.size >= 3:
-        offset = float(np.angle(np.mean(np.exp(1j * ref))))
-        sigma = max(float(np.sqrt(np.mean(wrap(ref - offset) ** 2))), floor)
-    else:
-        offset, sigma = 0.0, np.pi  # too few detections to learn from: a weak measurement
+    detectors, offsets, sigmas, chans, signs, learnt = [], [], [], [], [], []
+    for channel in channels:
+        for edge, sign, threshold in EDGES:
+            signal = sign * x[:, channel]
+            detector = onset_detector(signal, threshold=threshold, min_interval_s=0.5 * period)
+            state = onset_init(detector, t[0], np.nan)
+
+            def step(s, ty, detector=detector):
+                s, f, w = onset_update(detector, s, *ty)
+                return s, (f, w)
+
+            _, (fired, when) = jax.lax.scan(step, state, (jnp.asarray(t), jnp.asarray(signal, jnp.result_type(float))))
+            detections = np.asarray(when)[np.asarray(fired)]
+            ref = reference_phase(detections, events) if detections.size else np.zeros(0)
+            ref = ref[np.isfinite(ref)]
+            if ref.size >= 3:
+                offset = float(np.angle(np.mean(np.exp(1j * ref))))
+                sigma = max(float(np.sqrt(np.mean(wrap(ref - offset) ** 2))), floor)
+            else:
+                offset, sigma = 0.0, np.pi  # too few detections to learn from: a weak measurement
+            detectors.append(detector)
+            offsets.append(offset)
+            sigmas.append(sigma)
+            chans.append(channel)
+            signs.append(sign)
+            learnt.append(
+                {"sensor": est.names[channel], "edge": edge, "offset_rad": offset, "sigma_rad": sigma,
+                 "detections": int(ref.size)}
+            )  # fmt: skip
     dtype = est.gain.dtype
     est = dataclasses.replace(
         est,
-        strike=jax.tree.map(lambda a: jnp.asarray(a, dtype), detector),
-        strike_offset=jnp.asarray(offset, dtype),
-        strike_sigma=jnp.asarray(sigma, dtype),
-        strike_channel=channel,
+        strike=jax.tree.map(lambda *a: jnp.asarray(np.stack(a), dtype), *detectors),
+        strike_offset=jnp.asarray(offsets, dtype),
+        strike_sigma=jnp.asarray(sigmas, dtype),
+        strike_channel=tuple(chans),
+        strike_sign=tuple(signs),
     )
-    return est, {"offset_rad": offset, "sigma_rad": sigma, "detections": int(ref.size), "sensor": est.names[channel]}
+    return est, learnt
