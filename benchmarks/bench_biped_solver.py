@@ -22,6 +22,10 @@ vs ``c defaults``?
 
     python benchmarks/bench_biped_solver.py --n 128            # CPU, ~15 min on 2 cores
     python benchmarks/bench_biped_solver.py --n 1024 --batch 1024 --json solver.json   # GPU
+    python benchmarks/bench_biped_solver.py --n 512 --batch 256 --ways "mjx shipped,c shipped" --x64
+
+``--x64`` runs MJX in float64 too (the module sets float32 otherwise, so an environment's
+``JAX_ENABLE_X64`` does not reach it).
 """
 
 from __future__ import annotations
@@ -54,6 +58,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="scenario seed (default: %(default)s)")
     p.add_argument("--controller", default="open", choices=tuple(walker.CONTROLLERS))
     p.add_argument("--ways", default=",".join(WAYS), help="comma list of %(default)s")
+    p.add_argument(
+        "--x64",
+        action="store_true",
+        help="run everything in float64, MJX too (C MuJoCo always is): separates MJX's float32 from its engine",
+    )
     p.add_argument("--json", help="write the figures to this JSON file")
     return p.parse_args(argv)
 
@@ -100,11 +109,12 @@ def compare(a: dict, b: dict) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    jax.config.update("jax_enable_x64", args.x64)  # before the model and the scenarios are built
     ways = [w.strip() for w in args.ways.split(",")]
     unknown = [w for w in ways if w not in WAYS]
     if unknown:
         raise SystemExit(f"bench_biped_solver: unknown ways {unknown}; choose from {WAYS}")
-    env = environment(n=args.n, batch=args.batch, duration_s=args.duration, controller=args.controller)
+    env = environment(n=args.n, batch=args.batch, duration_s=args.duration, controller=args.controller, x64=args.x64)
     table = robustness.sample(args.n, args.seed)
     results = {w: outcomes(w, table, args) for w in ways}
     rows = {}
