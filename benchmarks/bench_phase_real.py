@@ -4,9 +4,9 @@ On every walk of ``../shared/data/physionet_gaitpdb/`` (insole forces of healthy
 overground for 2 minutes, turning about every 25 s), the estimator is trained on the first 30 %
 (``cpgjax phase --format gaitpdb --train-fraction 0.3``: the two feet's forces and eq. 12's
 composite; each foot's contacts and foot-offs, from its force's onsets and offsets, as gait
-events of the Kalman fusion) and scored on the rest, beside every baseline and single sensor, on the recording and
-on three harder variants of its test part (the training part and the trained estimator are the
-same):
+events of the Kalman fusion) and scored on the rest, beside every baseline and single sensor,
+on the recording and on three harder variants of its test part (the training part and the
+trained estimator are the same):
 
 - ``ramp``: a +-30 % speed ramp: the test part time-warped so that the walk plays at 0.7x speed
   at its start and 1.3x at its end (speed linear in time);
@@ -162,8 +162,8 @@ def latency(trained) -> dict:
     the four gait events and without them."""
     _, test, est, _ = trained
     return {
-        "with_heel_strikes_us": _latency_us(est, test, est.names),
-        "without_heel_strikes_us": _latency_us(est.with_events(()), test, est.names),
+        "with_gait_events_us": _latency_us(est, test, est.names),
+        "without_gait_events_us": _latency_us(est.with_events(()), test, est.names),
     }
 
 
@@ -348,8 +348,8 @@ def main(argv=None) -> int:
     first = results[stems[0]].get("latency")
     if first:
         print(
-            f"\nlatency ({stems[0]}, 3 sensors, a sample per call): {first['with_heel_strikes_us']:.1f} us/sample with"
-            f" the four gait events, {first['without_heel_strikes_us']:.1f} without"
+            f"\nlatency ({stems[0]}, 3 sensors, a sample per call): {first['with_gait_events_us']:.1f} us/sample with"
+            f" the four gait events, {first['without_gait_events_us']:.1f} without"
         )
     print("\n## targets (issue 15)")
     print("\n".join(f"- {line}" for line in targets(results)))

@@ -304,8 +304,8 @@ def _check_timer(period_s: float, k: int, name: str) -> None:
         raise ValueError(f"{name}: period_s must be > 0 seconds, got {period_s}")
 
 
-def _timer(detectors, phases, period_s: float, k: int) -> HeelStrikeTimer:
-    bank = jax.tree.map(lambda *a: jnp.stack([jnp.asarray(x, float) for x in a]), *detectors)
+def _timer(bank: OnsetDetector, phases, period_s: float, k: int) -> HeelStrikeTimer:
+    bank = jax.tree.map(lambda a: jnp.asarray(a, float), bank)
     return HeelStrikeTimer(detector=bank, phase=jnp.asarray(phases, float), period_s=jnp.asarray(float(period_s)), k=k)
 
 
@@ -319,7 +319,7 @@ def heel_strike_timer(
     within a few strides."""
     _check_timer(period_s, k, "heel_strike_timer")
     detector = onset_detector(signal_train, threshold=threshold, min_interval_s=min_interval_s)
-    return _timer([detector], [0.0], period_s, k)
+    return _timer(jax.tree.map(lambda a: a[None], detector), [0.0], period_s, k)
 
 
 def gait_event_timer(detectors: OnsetDetector, phases, period_s: float, *, k: int = 3) -> HeelStrikeTimer:
@@ -334,7 +334,7 @@ def gait_event_timer(detectors: OnsetDetector, phases, period_s: float, *, k: in
             f"gait_event_timer: need a detector bank and phases of one length E >= 1, got "
             f"{np.shape(detectors.onset)} and {np.shape(phases)}"
         )
-    return _timer([jax.tree.map(lambda a, e=e: a[e], detectors) for e in range(n)], phases, period_s, k)
+    return _timer(detectors, phases, period_s, k)
 
 
 @eqx.filter_jit

@@ -629,43 +629,45 @@ def _with_strikes(est: PhaseEstimator, t, x, events, period, channels):
     event's ``strike_offset`` is the circular mean of the reference phase at its online detections
     on the training part, ``strike_sigma`` their SD (at least one sample's share of the stride;
     pi, a weak measurement, with fewer than 3 detections)."""
-    floor = 2 * np.pi * float(np.median(np.diff(t))) / period
-    detectors, offsets, sigmas, chans, signs, learnt = [], [], [], [], [], []
-    for channel in channels:
-        for edge, sign, threshold in EDGES:
-            signal = sign * x[:, channel]
-            detector = onset_detector(signal, threshold=threshold, min_interval_s=0.5 * period)
-            state = onset_init(detector, t[0], np.nan)
-
-            def step(s, ty, detector=detector):
-                s, f, w = onset_update(detector, s, *ty)
-                return s, (f, w)
-
-            _, (fired, when) = jax.lax.scan(step, state, (jnp.asarray(t), jnp.asarray(signal, jnp.result_type(float))))
-            detections = np.asarray(when)[np.asarray(fired)]
-            ref = reference_phase(detections, events) if detections.size else np.zeros(0)
-            ref = ref[np.isfinite(ref)]
-            if ref.size >= 3:
-                offset = float(np.angle(np.mean(np.exp(1j * ref))))
-                sigma = max(float(np.sqrt(np.mean(wrap(ref - offset) ** 2))), floor)
-            else:
-                offset, sigma = 0.0, np.pi  # too few detections to learn from: a weak measurement
-            detectors.append(detector)
-            offsets.append(offset)
-            sigmas.append(sigma)
-            chans.append(channel)
-            signs.append(sign)
-            learnt.append(
-                {"sensor": est.names[channel], "edge": edge, "offset_rad": offset, "sigma_rad": sigma,
-                 "detections": int(ref.size)}
-            )  # fmt: skip
     dtype = est.gain.dtype
+    kinds = [(channel, edge, sign, threshold) for channel in channels for edge, sign, threshold in EDGES]
+    detectors = [
+        onset_detector(sign * x[:, channel], threshold=threshold, min_interval_s=0.5 * period)
+        for channel, _, sign, threshold in kinds
+    ]
     est = dataclasses.replace(
         est,
         strike=jax.tree.map(lambda *a: jnp.asarray(np.stack(a), dtype), *detectors),
-        strike_offset=jnp.asarray(offsets, dtype),
-        strike_sigma=jnp.asarray(sigmas, dtype),
-        strike_channel=tuple(chans),
-        strike_sign=tuple(signs),
+        strike_channel=tuple(k[0] for k in kinds),
+        strike_sign=tuple(k[2] for k in kinds),
     )
+    # every event's online detections over the training part, in one scan
+    signals = est.event_signals(x)
+    state = jax.vmap(onset_init, in_axes=(0, None, 0))(est.strike, t[0], jnp.full(len(kinds), jnp.nan, dtype))
+    detect = jax.vmap(onset_update, in_axes=(0, 0, None, 0))
+
+    def step(s, ty):
+        s, f, w = detect(est.strike, s, *ty)
+        return s, (f, w)
+
+    _, (fired, when) = jax.lax.scan(step, state, (jnp.asarray(t, dtype), signals))
+    fired, when = np.asarray(fired), np.asarray(when, float)
+    floor = 2 * np.pi * float(np.median(np.diff(t))) / period
+    offsets, sigmas, learnt = [], [], []
+    for e, (channel, edge, _, _) in enumerate(kinds):
+        detections = when[fired[:, e], e]
+        ref = reference_phase(detections, events) if detections.size else np.zeros(0)
+        ref = ref[np.isfinite(ref)]
+        if ref.size >= 3:
+            offset = float(np.angle(np.mean(np.exp(1j * ref))))
+            sigma = max(float(np.sqrt(np.mean(wrap(ref - offset) ** 2))), floor)
+        else:
+            offset, sigma = 0.0, np.pi  # too few detections to learn from: a weak measurement
+        offsets.append(offset)
+        sigmas.append(sigma)
+        learnt.append(
+            {"sensor": est.names[channel], "edge": edge, "offset_rad": offset, "sigma_rad": sigma,
+             "detections": int(ref.size)}
+        )  # fmt: skip
+    est = dataclasses.replace(est, strike_offset=jnp.asarray(offsets, dtype), strike_sigma=jnp.asarray(sigmas, dtype))
     return est, learnt
