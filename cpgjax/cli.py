@@ -15,7 +15,12 @@ from .errors import CpgjaxError, UsageError
 CONTROLLER_CHOICES = ("open", "reset", "entrain", "reflex", "closed")
 CONTROLLER_HELP = (
     "the CPG's feedback: open loop, phase reset at heel strike, entrainment by estimated phase, phase-dependent"
-    " reflexes, or all three (default: cpgjax.biped.walker.DEFAULT_CONTROLLER, the best measured)"
+    " reflexes, or all three (default: the best measured, cpgjax.biped.optimise.best_controller())"
+)
+GAINS_CHOICES = ("searched", "nominal")
+GAINS_HELP = (
+    "the controller's parameters: the shipped search's final mean for each family and controller"
+    " (cpgjax.biped.optimise.searched), or the nominal Gains() defaults (default: %(default)s)"
 )
 
 
@@ -109,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     wk.add_argument("--out", default="cpgjax-walk", help="output folder (default: %(default)s)")
     wk.add_argument("--duration", type=float, default=30.0, help="simulated seconds (default: %(default)s)")
     wk.add_argument("--controller", choices=CONTROLLER_CHOICES, help=CONTROLLER_HELP)
+    wk.add_argument("--gains", choices=GAINS_CHOICES, default="searched", help=GAINS_HELP)
     rb = sub.add_parser(
         "robustness", parents=[batch], help="fall rates of MJX bipeds under pushes: hybrid vs van der Pol vs Rayleigh"
     )
@@ -120,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--batch-size", type=int, default=256, help="scenarios per MJX batch (default: %(default)s)")
     rb.add_argument("--duration", type=float, default=8.0, help="simulated seconds per rollout (default: %(default)s)")
     rb.add_argument("--controller", choices=CONTROLLER_CHOICES, help=CONTROLLER_HELP)
+    rb.add_argument("--gains", choices=GAINS_CHOICES, default="searched", help=GAINS_HELP)
     sr = sub.add_parser(
         "search", parents=[batch], help="CMA-ES over a biped controller per oscillator family (needs cpgjax[search])"
     )

@@ -2,9 +2,12 @@
 held-out scenarios, resumes, and refuses other settings. One compiled batch shape (8 candidates x 2
 scenarios = 16 lanes of 1 s) serves every test here."""
 
+import dataclasses
 import json
 import sys
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -90,8 +93,67 @@ def test_search_job_resumes_its_generations_and_refuses_other_settings(tmp_path,
     held = whole["searches"]["hybrid-open"]["held_out"]["final"]
     assert held["fall_rate_wilson95"] == wilson(round(held["fall_rate"] * held["scenarios"]), held["scenarios"])
     assert "search.png" in whole["figures"]
+    # searched.json: the final mean with its held-out figures, in the form the package ships
+    shipped = json.loads((fresh / "searched.json").read_text())
+    one = shipped["sets"]["hybrid"]["open"]
+    assert one["parameters"] == whole["searches"]["hybrid-open"]["final_mean"] and one["generations"] == 2
+    assert one["held_out"]["fall_rate"] == held["fall_rate"] and shipped["settings"] == whole["settings"]
     with pytest.raises(Exception, match="population: 8 there, 10 now"):
         search_job.run(resumed, generations=2, **dict(settings, population=10))
+
+
+def test_the_shipped_searched_sets_cover_every_family_and_controller_inside_their_boxes():
+    shipped = optimise.searched()
+    assert shipped["settings"]["held_out"] >= 512 and shipped["settings"]["randomisation"] == json.loads(
+        json.dumps(dataclasses.asdict(Randomisation()))
+    )
+    for family in optimise.FAMILIES:
+        assert set(shipped["sets"][family]) == set(W.CONTROLLERS)
+        for controller, one in shipped["sets"][family].items():
+            box = optimise.space(controller)
+            assert set(one["parameters"]) == set(box)
+            for k, v in one["parameters"].items():
+                assert box[k][0] <= v <= box[k][1], (family, controller, k)
+            held = one["held_out"]
+            assert held["scenarios"] == shipped["settings"]["held_out"]
+            fell = round(held["fall_rate"] * held["scenarios"])
+            assert held["fall_rate_wilson95"] == pytest.approx(wilson(fell, held["scenarios"]))
+        rates = {c: one["held_out"]["fall_rate"] for c, one in shipped["sets"][family].items()}
+        assert rates[optimise.best_controller(family)] == min(rates.values())
+
+
+def test_the_searched_walker_carries_its_set():
+    values = optimise.searched_parameters("vdp", "reflex")
+    walker = optimise.searched_walker("vdp", "reflex")
+    nominal = optimise.walker_for("vdp", "reflex", "nominal")
+    assert float(walker.omega) == pytest.approx(2 * np.pi / values["period_s"], rel=1e-6)
+    assert float(walker.speed) == pytest.approx(values["speed"], rel=1e-6)
+    for k in ("hip_kp", "reflex_hip_pitch", "reflex_speed"):
+        assert float(getattr(walker.gains, k)) == pytest.approx(values[k], rel=1e-6)
+    assert float(walker.gains.reflex) == 1.0 and float(walker.gains.entrain) == 0.0  # the controller's switches
+    # the nominal walker: the nominal period and Gains(), the same CPG re-timed
+    assert float(nominal.omega) == pytest.approx(2 * np.pi / 1.375) and float(nominal.gains.hip_kp) == 414.0
+    assert walker.cpg_state.shape == nominal.cpg_state.shape and walker.strike_states.shape == (2, 2, 3)
+    assert optimise.searched_walker("hybrid").gains.reset == W.CONTROLLERS[optimise.best_controller()]["reset"]
+    with pytest.raises(ValueError, match="gains must be one of .* got 'tuned'"):
+        optimise.walker_for("hybrid", "open", "tuned")
+    with pytest.raises(ValueError, match="family must be one of"):
+        optimise.best_controller("hopf")
+
+
+def test_every_shipped_set_walks_unpushed():
+    """The shipped sets still walk under this code: each family's five controllers on the nominal
+    body, 10 s without a push, in one batch of 15."""
+    from cpgjax.biped import feedback, model
+
+    names = [(f, c) for f in optimise.FAMILIES for c in W.CONTROLLERS]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *[optimise.searched_walker(f, c) for f, c in names])
+    steps = round(10.0 / float(model.load_model().opt.timestep))
+    mx, estimator = model.put_model(), feedback.estimator()
+    result = jax.jit(lambda b: W.outcome(W.rollout(mx, b, steps, estimator=estimator)[0], b))(batch)
+    fell = [name for name, f in zip(names, np.asarray(result.fell), strict=True) if f]
+    assert not fell and np.all(np.asarray(result.duration_s) > 9.9)
+    assert np.all((np.asarray(result.speed_m_s) > 0.5) & (np.asarray(result.speed_m_s) < 2.0))
 
 
 def test_search_cli_rejects_unknown_families(tmp_path, capsys):

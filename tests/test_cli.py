@@ -50,3 +50,10 @@ def test_every_command_is_a_job_module():
     for name in commands:
         module = __import__(f"cpgjax.jobs.{name}", fromlist=["main"])
         assert callable(module.main) and callable(module.run)
+
+
+def test_the_biped_choices_are_the_packages():
+    """The parser names the controllers and parameter sets itself (parsing imports no MJX)."""
+    from cpgjax.biped import optimise, walker
+
+    assert cli.CONTROLLER_CHOICES == tuple(walker.CONTROLLERS) and cli.GAINS_CHOICES == optimise.GAINS

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from cpgjax.biped import optimise, robustness
 from cpgjax.biped.robustness import Randomisation
 from cpgjax.cli import main
 from cpgjax.jobs import robustness as robustness_job
@@ -21,7 +22,10 @@ def test_walk_job_writes_the_summary_and_figures(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     for key in ("controller", "fell", "duration_s", "distance_m", "step_length_m", "speed_m_s"):
         assert printed[key] == summary[key]
-    assert summary["controller"] == "open"
+    assert summary["controller"] == "open" and summary["gains_source"] == "searched"
+    searched = optimise.searched_parameters("hybrid", "open")
+    assert summary["stride_period_s"] == pytest.approx(searched["period_s"], rel=1e-6)
+    assert summary["gains"]["trunk_kd"] == pytest.approx(searched["trunk_kd"], rel=1e-6)
     assert summary["fell"] is False and summary["duration_s"] == pytest.approx(5.0, abs=0.01)
     assert summary["paper_step_length_m"] == 0.63
     assert {"stick_diagram.png", "joint_angles.png"} <= set(summary["figures"])
@@ -32,12 +36,13 @@ def test_walk_job_writes_the_summary_and_figures(tmp_path, capsys):
     assert len(rows) == 250 and x[-1] == pytest.approx(summary["distance_m"], abs=1e-3)
     assert summary["speed_m_s"] == pytest.approx(x[-1] / t[-1], rel=1e-3)
     # the step length: the trunk's travel between the first and the last heel strike of the
-    # measured part (a foot's load rising through 25 N in walk.csv, 50 Hz) over the steps between
-    # them, against the summary's mean distance between the ankles at heel strikes
+    # measured part (a foot's load rising through 25 N in walk.csv, 50 Hz, after at least 0.1 s
+    # below it: a heel that bounces on touchdown strikes once) over the steps between them,
+    # against the summary's mean distance between the ankles at heel strikes
     strikes = []
     for load in (load_a, load_b):
         rises = np.flatnonzero((load[1:] > 25.0) & (load[:-1] <= 25.0)) + 1
-        strikes += [i for i in rises if t[i] >= 2.0]
+        strikes += [i for i in rises if t[i] >= 2.0 and i >= 5 and (load[i - 5 : i] <= 25.0).all()]
     strikes = sorted(strikes)
     assert len(strikes) >= 4 and summary["steps"] >= len(strikes) - 2
     per_step = (x[strikes[-1]] - x[strikes[0]]) / (len(strikes) - 1)
@@ -77,7 +82,19 @@ def test_robustness_study_resumes_on_eight_devices_and_refuses_other_settings(tm
     first = robustness_job.run(out, progress=False, **settings)
     assert first["n"] == 4 and first["rollouts"] == 12 and first["computed_rollouts_this_run"] == 12
     assert set(first["fall_rate_by_oscillator"]) == {"hybrid", "vdp", "rayleigh"}
-    assert first["settings"]["controller"] == "open"  # the default (walker.DEFAULT_CONTROLLER)
+    # the defaults: the hybrid's best measured controller, each family with its own searched set,
+    # on the search's held-out scenarios
+    best = optimise.best_controller()
+    assert first["settings"]["controller"] == best and first["settings"]["gains"] == "searched"
+    assert first["settings"]["parameters"]["vdp"] == optimise.searched_parameters("vdp", best)
+    held = optimise.held_out(4, settings["randomisation"])
+    with (out / "results.csv").open() as f:
+        hybrid = sorted((r for r in csv.DictReader(f) if r["oscillator"] == "hybrid"), key=lambda r: int(r["index"]))
+    np.testing.assert_allclose([float(r["push_force_n"]) for r in hybrid], held["push_force_n"], rtol=1e-6)
+    one = first["by_oscillator"]["hybrid"]
+    assert one["fall_rate_wilson95"] == robustness.wilson(round(4 * one["fall_rate"]), 4)
+    low = held["push_force_n"] <= 100.0
+    assert one["pushes_up_to_100n"] == int(low.sum())
     assert {"fall_rate_sweeps.png", "fall_rate_map.png"} <= set(first["figures"])
     lines = (out / "results.csv").read_text().splitlines()
     assert len(lines) == 13
@@ -103,6 +120,9 @@ def test_robustness_study_resumes_on_eight_devices_and_refuses_other_settings(tm
     assert again["fall_rate_by_oscillator"] == first["fall_rate_by_oscillator"]
     with pytest.raises(ValueError, match="n: 4 there, 5 now"):
         robustness_job.run(out, progress=False, **dict(settings, n=5))
-    with pytest.raises(ValueError, match="controller: 'open' there, 'reset' now"):
-        robustness_job.run(out, progress=False, **dict(settings, controller="reset"))
+    other = "reset" if best != "reset" else "open"
+    with pytest.raises(ValueError, match=f"controller: '{best}' there, '{other}' now"):
+        robustness_job.run(out, progress=False, **dict(settings, controller=other))
+    with pytest.raises(ValueError, match="gains: 'searched' there, 'nominal' now"):
+        robustness_job.run(out, progress=False, **dict(settings, gains="nominal"))
     assert (out / "results.csv").read_text().splitlines() == resumed

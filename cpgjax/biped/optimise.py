@@ -4,7 +4,7 @@ One search is one oscillator family (hybrid, van der Pol, Rayleigh: :func:`base_
 controller (:data:`cpgjax.biped.walker.CONTROLLERS`), over the box :func:`space` of that
 controller: the stride period, the initial speed, the PD and balance gains, and the gains of the
 controller's feedback pathways. CMA-ES (Hansen 2016, evosax's ``CMA_ES``) runs in the unit cube
-of that box (clipped to it), from the mean of :func:`initial_mean` (the shipped defaults) with a
+of that box (clipped to it), from the mean of :func:`initial_mean` (the nominal set) with a
 step size ``std_init`` in cube units.
 
 Each generation draws ``scenarios`` rows of :func:`cpgjax.biped.robustness.sample` (bodies,
@@ -18,17 +18,25 @@ it: :func:`evaluate` reports them beside the score. Held-out scenarios (:func:`h
 from another seed stream than any generation's.
 
 It is the package's one gait search (it replaced a home-made cross-entropy loop, which had found
-the shipped open-loop gains and scored a gap from the CPG's own speed). evosax (with flax) is an
-optional extra: ``pip install "cpgjax[search]"``; :func:`with_parameters` and :data:`SPACE` need
-neither.
+the nominal open-loop gains, :class:`~cpgjax.biped.walker.Gains`' defaults, and scored a gap from
+the CPG's own speed). evosax (with flax) is an optional extra: ``pip install "cpgjax[search]"``;
+:func:`with_parameters`, :data:`SPACE` and the searched sets need neither.
+
+The package ships the final means of one ``cpgjax search`` run over every family and controller
+(``searched.json``, a copy of that run's ``DIR/searched.json``, with its settings, machine and
+held-out fall rates): :func:`searched_walker` is a family's walker under a controller with them,
+and :func:`best_controller` the controller whose set fell least on the held-out scenarios. The
+walk and robustness jobs run those by default.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -44,15 +52,21 @@ from .kinematics import step_length
 __all__ = [
     "FAMILIES",
     "FEEDBACK_SPACE",
+    "GAINS",
     "SPACE",
     "MissingExtra",
     "base_walker",
+    "best_controller",
     "cpg_speed",
     "evaluate",
     "held_out",
     "initial_mean",
     "score",
+    "searched",
+    "searched_parameters",
+    "searched_walker",
     "space",
+    "walker_for",
     "with_parameters",
 ]
 
@@ -161,6 +175,57 @@ def base_walker(family: str, controller: str) -> W.Walker:
     if family not in FAMILIES:
         raise ValueError(f"base_walker: family must be one of {FAMILIES}, got {family!r}")
     return W.with_controller(W.default_walker(oscillator=family, basis=BASIS), controller)
+
+
+#: the shipped searched sets (module docstring)
+SEARCHED = Path(__file__).with_name("searched.json")
+
+
+@functools.cache
+def searched() -> dict:
+    """The shipped searched sets: ``settings`` and ``machine`` of the search that found them, and
+    ``sets[family][controller]`` with its ``parameters`` (the final mean), ``generations`` and
+    ``held_out`` fall rates (fractions, with Wilson 95 % intervals)."""
+    return json.loads(SEARCHED.read_text())
+
+
+def searched_parameters(family: str, controller: str) -> dict[str, float]:
+    """The shipped searched parameters of ``family`` under ``controller`` (:func:`with_parameters`' names)."""
+    sets = searched()["sets"]
+    if controller not in sets.get(family, {}):
+        shipped = ", ".join(f"{f}-{c}" for f in sets for c in sets[f])
+        raise ValueError(f"no searched parameters for family {family!r}, controller {controller!r}; shipped: {shipped}")
+    return sets[family][controller]["parameters"]
+
+
+def best_controller(family: str = "hybrid") -> str:
+    """The controller whose searched set fell least often on the held-out scenarios (a point
+    estimate: see the set's ``fall_rate_wilson95``)."""
+    if family not in FAMILIES:
+        raise ValueError(f"best_controller: family must be one of {FAMILIES}, got {family!r}")
+    sets = searched()["sets"][family]
+    return min(sets, key=lambda c: sets[c]["held_out"]["fall_rate"])
+
+
+def searched_walker(family: str = "hybrid", controller: str | None = None) -> W.Walker:
+    """The walker of :func:`base_walker` (one biped) with the shipped searched parameters of
+    ``family`` under ``controller`` (default :func:`best_controller`)."""
+    controller = best_controller(family) if controller is None else controller
+    values = searched_parameters(family, controller)
+    one = with_parameters(base_walker(family, controller), {k: np.asarray([v]) for k, v in values.items()})
+    return jax.tree.map(lambda x: x[0], one)
+
+
+#: the parameter sets the walk and robustness jobs can run: the shipped search's or the nominal ones
+GAINS = ("searched", "nominal")
+
+
+def walker_for(family: str, controller: str, gains: str = "searched") -> W.Walker:
+    """:func:`searched_walker` (``gains="searched"``) or :func:`base_walker` (``"nominal"``: the
+    nominal stride period, initial speed and :class:`~cpgjax.biped.walker.Gains`)."""
+    if gains not in GAINS:
+        raise ValueError(f"walker_for: gains must be one of {GAINS}, got {gains!r}")
+    return searched_walker(family, controller) if gains == "searched" else base_walker(family, controller)
 
 
 def initial_mean(base: W.Walker, box: dict) -> dict[str, float]:

@@ -80,7 +80,6 @@ from .model import PITCH, ROOT_X, TRUNK_BODY, BodyVariation, layout, vary
 
 __all__ = [
     "CONTROLLERS",
-    "DEFAULT_CONTROLLER",
     "Gains",
     "Outcome",
     "Push",
@@ -150,9 +149,6 @@ class Gains(eqx.Module):
     reflex_speed: Array = _array(0.9)
 
 
-#: the controller the jobs run without ``--controller``: open loop until a held-out comparison of
-#: the searched controllers (``cpgjax search``) measures a better one
-DEFAULT_CONTROLLER = "open"
 #: the controllers: their feedback fields of :class:`Gains` (the others keep their values)
 CONTROLLERS = {
     "open": {"reset": 0.0, "reset_whole": 0.0, "entrain": 0.0, "reflex": 0.0},

@@ -1,20 +1,26 @@
 """The ``cpgjax robustness`` job: fall rates of CPG-driven bipeds under pushes, by push and by oscillator.
 
 ``n`` scenarios are drawn from one seed (:func:`cpgjax.biped.robustness.sample`: body, gains,
-stride period, initial errors, and a push over gait phase, magnitude and direction), and each is
-rolled out with three CPGs: the paper's hybrid one and its van der Pol and Rayleigh counterparts
-(:func:`cpgjax.presets.paper_cpg`, basis ``equal_total_damping``), under one controller
-(``controller``: :data:`cpgjax.biped.walker.CONTROLLERS`, default
-:data:`cpgjax.biped.walker.DEFAULT_CONTROLLER`; the entrainment's phase estimator, trained on the
-hybrid biped's walk, reads every family's sensors), in MJX batches of
-``batch_size`` scenarios times three. Every finished batch is appended to ``DIR/results.csv``
+stride period, initial errors, and a push over gait phase, magnitude and direction) of the
+held-out stream (:func:`cpgjax.biped.optimise.held_out`, which no search generation draws from),
+and each is rolled out with three CPGs: the paper's hybrid one and its van der Pol and Rayleigh
+counterparts (:func:`cpgjax.presets.paper_cpg`, basis ``equal_total_damping``), under one
+controller (``controller``: :data:`cpgjax.biped.walker.CONTROLLERS`, default the hybrid's best
+measured, :func:`cpgjax.biped.optimise.best_controller`; the entrainment's phase estimator,
+trained on the hybrid biped's walk, reads every family's sensors), each family with its own
+``gains``: ``"searched"``, the shipped search's set of that family and controller
+(:func:`cpgjax.biped.optimise.searched_walker`), or ``"nominal"``, the same nominal set for all.
+With the default seed the scenarios are the search's held-out ones, so the hybrid's fall rate
+there is the search's held-out figure, redone. MJX batches of ``batch_size`` scenarios times
+three. Every finished batch is appended to ``DIR/results.csv``
 (one row per rollout: its scenario and its :class:`~cpgjax.biped.walker.Outcome`) and flushed, so
 an interrupted study keeps what it finished; run again with the same settings, it redraws the
 same scenarios and does only the rows missing from the file. ``DIR/config.json`` records the
 settings; a run with other settings into the same folder is refused, naming what differs.
 
 ``DIR/summary.json`` holds ``n`` (scenarios per oscillator), ``rollouts``, ``fall_rate`` (all
-rollouts), ``fall_rate_by_oscillator``, the sweeps of fall rate against push magnitude, gait
+rollouts), ``fall_rate_by_oscillator``, per oscillator its fall rate with a Wilson 95 % interval,
+overall and for pushes up to 100 N, the sweeps of fall rate against push magnitude, gait
 phase and direction per oscillator, and recovery times; the figures show the sweeps.
 """
 
@@ -34,14 +40,13 @@ import numpy as np
 from jax.sharding import Mesh
 from tqdm.auto import tqdm
 
-from ..biped import feedback, model, robustness, walker
+from ..biped import feedback, model, optimise, robustness, walker
 from ..errors import UsageError
 from ..plot.robustness import figures
 from ..presets import OSCILLATORS
 from ..sharding import agree
 from . import check_config, machine_info, mesh_from_args, run_job
 
-BASIS = "equal_total_damping"
 FORCE_BINS = 8
 PHASE_BINS = 8
 DIRECTIONS = {"forward": 0.0, "up": math.pi / 2, "backward": math.pi, "down": -math.pi / 2}
@@ -58,14 +63,20 @@ class Study:
     summary: dict
 
 
-def _config(n, seed, duration_s, controller, randomisation) -> dict:
+def _config(n, seed, duration_s, controller, gains, randomisation) -> dict:
     return {
         "n": n,
         "seed": seed,
+        "scenarios": "held_out",
         "duration_s": duration_s,
         "controller": controller,
+        "gains": gains,
+        # the sets themselves: a rerun after the shipped sets changed is refused, not mixed
+        "parameters": {k: optimise.searched_parameters(k, controller) for k in OSCILLATORS}
+        if gains == "searched"
+        else None,
         "oscillators": list(OSCILLATORS),
-        "basis": BASIS,
+        "basis": optimise.BASIS,
         "randomisation": dataclasses.asdict(randomisation),
     }
 
@@ -88,13 +99,6 @@ def _columns(rows: list[dict]) -> dict:
     return columns
 
 
-def _bases(controller: str) -> dict:
-    return {
-        oscillator: walker.with_controller(walker.default_walker(oscillator=oscillator, basis=BASIS), controller)
-        for oscillator in OSCILLATORS
-    }
-
-
 def compute(
     out: str | Path,
     *,
@@ -103,6 +107,7 @@ def compute(
     batch_size: int = 256,
     duration_s: float = 8.0,
     controller: str | None = None,
+    gains: str = "searched",
     randomisation: robustness.Randomisation | None = None,
     progress: bool = True,
     mesh: Mesh | None = None,
@@ -110,22 +115,25 @@ def compute(
     """Run (or finish) the study into ``out`` (module docstring) and summarise it; with ``mesh``
     (:func:`cpgjax.sharding.batch_mesh`), each batch is split over its devices."""
     r = robustness.Randomisation() if randomisation is None else randomisation
-    controller = walker.DEFAULT_CONTROLLER if controller is None else controller
+    controller = optimise.best_controller() if controller is None else controller
     if controller not in walker.CONTROLLERS:
         raise UsageError(f"robustness: controller must be one of {', '.join(walker.CONTROLLERS)}, got {controller!r}")
+    if gains not in optimise.GAINS:
+        raise UsageError(f"robustness: gains must be one of {', '.join(optimise.GAINS)}, got {gains!r}")
     if n < 1 or batch_size < 1:
         raise UsageError(f"robustness: n={n} and batch_size={batch_size} must be >= 1")
     if not duration_s > r.after_s:
         raise UsageError(f"robustness: duration_s={duration_s} must exceed the push's earliest time {r.after_s} s")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    check_config(out, _config(n, seed, duration_s, controller, r), "robustness")
+    config = _config(n, seed, duration_s, controller, gains, r)
+    check_config(out, config, "robustness")
     path = out / "results.csv"
     finished = {(int(row["index"]), row["oscillator"]) for row in _read(path)}
     left = agree(np.asarray([any((i, k) not in finished for k in OSCILLATORS) for i in range(n)]))
     todo = np.flatnonzero(left).tolist()
-    table = robustness.sample(n, seed, r)
-    bases = _bases(controller)
+    table = optimise.held_out(n, r, seed)
+    bases = {oscillator: optimise.walker_for(oscillator, controller, gains) for oscillator in OSCILLATORS}
     run = _runner(round(duration_s / TIMESTEP_S), mesh, controller in ("entrain", "closed"))
     size = min(batch_size, n)
 
@@ -160,7 +168,7 @@ def compute(
     summary = summarise(results, n)
     summary.update(
         {
-            "settings": _config(n, seed, duration_s, controller, r),
+            "settings": config,
             "computed_rollouts_this_run": 3 * len(todo),
             "compute_s": compute_s,
             "machine": machine_info(),
@@ -215,9 +223,14 @@ def summarise(results: dict, n: int) -> dict:
         fell = results["fell"][mine]
         recovery = results["recovery_s"][mine]
         direction = _direction_of(results["push_direction_rad"][mine])
+        low = results["push_force_n"][mine] <= robustness.LOW_PUSH_N
         by[oscillator] = {
             "rollouts": int(mine.sum()),
             "fall_rate": _rate(fell),
+            "fall_rate_wilson95": robustness.wilson(int(fell.sum()), fell.size),
+            "pushes_up_to_100n": int(low.sum()),
+            "fall_rate_up_to_100n": _rate(fell[low]),
+            "fall_rate_up_to_100n_wilson95": robustness.wilson(int(fell[low].sum()), int(low.sum())),
             "fall_rate_by_force": _binned(results["push_force_n"][mine], fell, force_edges),
             "fall_rate_by_phase": _binned(results["push_phase_rad"][mine], fell, phase_edges),
             "fall_rate_by_direction": {d: _rate(fell[direction == i]) for i, d in enumerate(DIRECTIONS)},
@@ -250,6 +263,7 @@ def main(args) -> dict:
         batch_size=args.batch_size,
         duration_s=args.duration,
         controller=args.controller,
+        gains=args.gains,
         mesh=mesh_from_args(args),
     )
     return {k: summary[k] for k in ("n", "rollouts", "fall_rate", "fall_rate_by_oscillator", "runtime_s")}

@@ -11,11 +11,14 @@ settings, it goes on from there, also to more generations than before (``DIR/con
 records the settings but the number of generations; other settings into the same folder are
 refused, naming what differs).
 
-Then the initial mean (the shipped defaults) and the final mean are evaluated on the same
+Then the initial mean (the nominal set) and the final mean are evaluated on the same
 ``held_out`` scenarios, from a seed stream no generation draws from: fall rate with its Wilson
 95 % interval, overall and for pushes up to 100 N, mean score, median speed and step length
 (reported, never scored). ``DIR/summary.json`` has one entry per search and ``table``: family,
-controller, held-out fall rates of the initial and the final mean.
+controller, held-out fall rates of the initial and the final mean. ``DIR/searched.json`` holds
+the final means with their held-out figures and the settings, in the form the package ships
+(:func:`cpgjax.biped.optimise.searched`): copied to ``cpgjax/biped/searched.json``, a run's sets
+become the walk and robustness jobs' defaults.
 """
 
 from __future__ import annotations
@@ -34,9 +37,7 @@ from ..biped import optimise, robustness
 from ..biped import walker as W
 from ..errors import UsageError
 from ..plot.search import figures
-from . import check_config, machine_info, mesh_from_args, run_job
-
-LOW_PUSH_N = 100.0
+from . import check_config, machine_info, mesh_from_args, run_job, strict
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,7 +99,7 @@ def evaluate_held_out(
         out = optimise.evaluate(base, candidates, part, horizon_s=horizon_s, randomisation=randomisation, mesh=mesh)
         parts.append({k: v[:, : rows.size] for k, v in out.items()})
     out = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
-    low = table["push_force_n"] <= LOW_PUSH_N
+    low = table["push_force_n"] <= robustness.LOW_PUSH_N
     result = {}
     for i, name in enumerate(names):
         fell = out["fell"][i]
@@ -291,6 +292,16 @@ def compute(
     for v in summary["searches"].values():  # the per-lane outcomes stay in the runs, not the summary
         for which in v["held_out"].values():
             which.pop("fell", None)
+    shipped = {"settings": settings, "machine": summary["machine"], "sets": {}}
+    for run in runs.values():
+        final = summary["searches"][f"{run['family']}-{run['controller']}"]["held_out"]["final"]
+        shipped["sets"].setdefault(run["family"], {})[run["controller"]] = {
+            "parameters": run["final_mean"],
+            "generations": run["generations"],
+            "held_out": {k: v for k, v in final.items() if k not in ("parameters", "mean_score")},
+        }
+    text = json.dumps(strict(shipped), indent=1, allow_nan=False).encode()
+    _atomic_write(out / "searched.json", lambda f: f.write(text))
     return Searches(runs=runs, summary=summary)
 
 

@@ -1,9 +1,12 @@
 """The ``cpgjax walk`` job: the nominal CPG-driven gait of the MJX biped.
 
-Rolls out :func:`cpgjax.biped.walker.default_walker` (the paper's CPG in radians at a 1.375 s
-stride, the searched gains) under ``controller`` (:data:`cpgjax.biped.walker.CONTROLLERS`: open
-loop, or with the CPG's sensory feedback) for ``duration_s`` seconds of simulated time
-(``cpgjax search`` finds other gains). Writes ``DIR/walk.csv``
+Rolls out the paper's hybrid CPG (in radians) driving the biped under ``controller``
+(:data:`cpgjax.biped.walker.CONTROLLERS`: open loop, or with the CPG's sensory feedback; default
+the best measured, :func:`cpgjax.biped.optimise.best_controller`) for ``duration_s`` seconds of
+simulated time, with ``gains``: ``"searched"``, the shipped search's stride period, initial speed
+and gains for that controller (:func:`cpgjax.biped.optimise.searched_walker`), or ``"nominal"``,
+a 1.375 s stride and :class:`~cpgjax.biped.walker.Gains`' defaults
+(``cpgjax search`` finds other sets). Writes ``DIR/walk.csv``
 (time, trunk position and pitch, joint angles, CPG angles, foot loads), a stick diagram like the
 paper's Fig. 10, the joint angles against the CPG's targets, and ``DIR/summary.json`` with
 ``fell``, ``duration_s``, ``distance_m``, ``step_length_m``, ``speed_m_s`` and more (README).
@@ -42,16 +45,18 @@ class Walk:
     points: dict  # skeleton -> (T, 2) m
 
 
-def compute(duration_s: float = 30.0, *, controller: str | None = None) -> Walk:
-    """The nominal walk (module docstring) under ``controller`` (:data:`cpgjax.biped.walker.CONTROLLERS`;
-    default :data:`cpgjax.biped.walker.DEFAULT_CONTROLLER`)."""
-    controller = walker.DEFAULT_CONTROLLER if controller is None else controller
+def compute(duration_s: float = 30.0, *, controller: str | None = None, gains: str = "searched") -> Walk:
+    """The walk (module docstring) under ``controller`` (:data:`cpgjax.biped.walker.CONTROLLERS`;
+    default :func:`cpgjax.biped.optimise.best_controller`) with ``gains`` (:data:`cpgjax.biped.optimise.GAINS`)."""
+    controller = optimise.best_controller() if controller is None else controller
     if controller not in walker.CONTROLLERS:
         raise UsageError(f"walk: controller must be one of {', '.join(walker.CONTROLLERS)}, got {controller!r}")
+    if gains not in optimise.GAINS:
+        raise UsageError(f"walk: gains must be one of {', '.join(optimise.GAINS)}, got {gains!r}")
     if not duration_s > walker.SETTLE_S:
         raise UsageError(f"walk: duration_s must be > {walker.SETTLE_S} s, got {duration_s}")
     mx = model.put_model()
-    base = walker.with_controller(walker.default_walker(), controller)
+    base = optimise.walker_for("hybrid", controller, gains)
     estimator = feedback.estimator() if float(base.gains.entrain) > 0 else None
     n_steps = SAVE_EVERY * round(duration_s / float(mx.opt.timestep) / SAVE_EVERY)
     t0 = time.perf_counter()
@@ -78,6 +83,8 @@ def compute(duration_s: float = 30.0, *, controller: str | None = None) -> Walk:
         "paper_step_length_m": PAPER_STEP_LENGTH_M,
         "tracking_error_rad": out["tracking_error_rad"],
         "controller": controller,
+        "gains_source": gains,
+        "initial_speed_m_s": float(base.speed),
         "gains": {f.name: float(getattr(base.gains, f.name)) for f in dataclasses.fields(base.gains)},
         "timestep_s": float(mx.opt.timestep),
         "rollout_s": rollout_s,
@@ -119,6 +126,6 @@ def run(out: str | Path = "cpgjax-walk", **kwargs) -> dict:
 
 def main(args) -> dict:
     """``cpgjax walk``: the summary's headline keys."""
-    summary = run(args.out, duration_s=args.duration, controller=args.controller)
-    keys = ("controller", "fell", "duration_s", "distance_m", "step_length_m", "speed_m_s", "runtime_s")
+    summary = run(args.out, duration_s=args.duration, controller=args.controller, gains=args.gains)
+    keys = ("controller", "gains_source", "fell", "duration_s", "distance_m", "step_length_m", "speed_m_s", "runtime_s")
     return {k: summary[k] for k in keys}
