@@ -21,8 +21,9 @@ from .walker import Push, Walker, retimed
 
 __all__ = ["COLUMNS", "GAINS", "Randomisation", "sample", "walkers", "wilson"]
 
+#: the "small pushes" of the fall-rate targets: up to this force (N)
+LOW_PUSH_N = 100.0
 #: the PD gains a scenario scales
-LOW_PUSH_N = 100.0  # the "small pushes" of the fall-rate targets: up to this force (N)
 GAINS = ("hip_kp", "hip_kd", "knee_kp", "knee_kd", "ankle_kp", "ankle_kd", "trunk_kp", "trunk_kd")
 MASS = ("mass_trunk", "mass_thigh", "mass_shank", "mass_foot")
 #: the columns of a scenario table

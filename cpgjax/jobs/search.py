@@ -293,11 +293,11 @@ def compute(
         for which in v["held_out"].values():
             which.pop("fell", None)
     shipped = {"settings": settings, "machine": summary["machine"], "sets": {}}
-    for run in runs.values():
-        final = summary["searches"][f"{run['family']}-{run['controller']}"]["held_out"]["final"]
-        shipped["sets"].setdefault(run["family"], {})[run["controller"]] = {
-            "parameters": run["final_mean"],
-            "generations": run["generations"],
+    for one in summary["searches"].values():
+        final = one["held_out"]["final"]
+        shipped["sets"].setdefault(one["family"], {})[one["controller"]] = {
+            "parameters": one["final_mean"],
+            "generations": one["generations"],
             "held_out": {k: v for k, v in final.items() if k not in ("parameters", "mean_score")},
         }
     text = json.dumps(strict(shipped), indent=1, allow_nan=False).encode()
