@@ -13,7 +13,7 @@ from mujoco import mjx
 from cpgjax import integrate_fixed
 from cpgjax.biped import feedback, model, optimise, robustness
 from cpgjax.biped import walker as W
-from cpgjax.phase import estimate
+from cpgjax.phase import SensorDroppedWarning, estimate
 from cpgjax.sharding import batch_mesh
 from cpgjax.simulate import network_step
 
@@ -373,6 +373,17 @@ def test_shipped_estimator_reads_the_phase_of_its_training_walk(estimator):
     error = np.angle(np.exp(1j * (np.asarray(out.phase) - walk["cpg_phase"][use])))
     settled = np.arange(error.size) > 400  # after 2 s of the estimator's own warm-up
     assert np.sqrt(np.mean(error[settled] ** 2)) < 0.3
+
+
+def test_training_on_the_shipped_recording_gives_the_shipped_estimator(estimator):
+    """A change to the phase training must come with a retrained estimator
+    (``python -m cpgjax.biped.feedback``), so that what ships is what the training makes."""
+    with pytest.warns(SensorDroppedWarning, match="load_b_n"):
+        retrained = feedback.train(feedback.recording())
+    assert retrained.names == estimator.names
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_leaves_with_path(estimator)]
+    for path, a, b in zip(paths, jax.tree.leaves(retrained), jax.tree.leaves(estimator), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-4, err_msg=path)
 
 
 def _entrained_frequency(estimator, walk, stretch: float, gain: float) -> float:

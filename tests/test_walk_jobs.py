@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from cpgjax.biped import optimise, robustness
+from cpgjax.biped import feedback, optimise, robustness, walker
 from cpgjax.biped.robustness import Randomisation
 from cpgjax.cli import main
 from cpgjax.jobs import robustness as robustness_job
@@ -87,6 +87,7 @@ def test_robustness_study_resumes_on_eight_devices_and_refuses_other_settings(tm
     best = optimise.best_controller()
     assert first["settings"]["controller"] == best and first["settings"]["gains"] == "searched"
     assert first["settings"]["parameters"]["vdp"] == optimise.searched_parameters("vdp", best)
+    assert (first["settings"]["estimator"] is None) == (not walker.entrains(best))
     held = optimise.held_out(4, settings["randomisation"])
     with (out / "results.csv").open() as f:
         hybrid = sorted((r for r in csv.DictReader(f) if r["oscillator"] == "hybrid"), key=lambda r: int(r["index"]))
@@ -126,3 +127,13 @@ def test_robustness_study_resumes_on_eight_devices_and_refuses_other_settings(tm
     with pytest.raises(ValueError, match="gains: 'searched' there, 'nominal' now"):
         robustness_job.run(out, progress=False, **dict(settings, gains="nominal"))
     assert (out / "results.csv").read_text().splitlines() == resumed
+
+
+def test_an_entraining_study_refuses_to_resume_after_the_estimator_is_retrained(tmp_path, monkeypatch):
+    out = tmp_path / "study"
+    settings = {"n": 1, "duration_s": 0.5, "controller": "entrain", "randomisation": Randomisation(after_s=0.3)}
+    first = robustness_job.run(out, progress=False, **settings)
+    assert first["settings"]["estimator"] == feedback.fingerprint()
+    monkeypatch.setattr(feedback, "fingerprint", lambda: "retrained")
+    with pytest.raises(ValueError, match="estimator: '[0-9a-f]{64}' there, 'retrained' now"):
+        robustness_job.run(out, progress=False, **settings)

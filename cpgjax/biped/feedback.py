@@ -14,12 +14,14 @@ load and thigh: leg b's load was dropped, its model's period 22 % off the stride
 Training takes minutes on a CPU (one MJX compile and the sensor fits), so the package ships the
 result: :func:`estimator` loads ``entrain_estimator.pkl`` (and :func:`recording` the walk it was
 trained on, ``entrain_walk.npz``). ``python -m cpgjax.biped.feedback`` trains and writes both
-again, and the tests check the shipped estimator against the recording.
+again; the tests check that training on the shipped recording gives the shipped estimator, so that
+a change to the training cannot leave a stale one behind.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 import pickle
 from pathlib import Path
 
@@ -31,7 +33,16 @@ from ..phase import PhaseEstimator, train_estimator
 from . import model
 from . import walker as W
 
-__all__ = ["ESTIMATOR_FILE", "RECORDING_FILE", "estimator", "recording", "samples", "train", "training_walk"]
+__all__ = [
+    "ESTIMATOR_FILE",
+    "RECORDING_FILE",
+    "estimator",
+    "fingerprint",
+    "recording",
+    "samples",
+    "train",
+    "training_walk",
+]
 
 ESTIMATOR_FILE = Path(__file__).with_name("entrain_estimator.pkl")
 RECORDING_FILE = Path(__file__).with_name("entrain_walk.npz")
@@ -83,6 +94,13 @@ def estimator() -> PhaseEstimator:
     with ESTIMATOR_FILE.open("rb") as f:
         est = pickle.load(f)
     return jax.tree.map(jnp.asarray, est)
+
+
+@functools.cache
+def fingerprint() -> str:
+    """The shipped estimator file's SHA-256 (hex). The jobs whose controllers entrain record it, so
+    that a rerun after the estimator is retrained is refused rather than mixed with old results."""
+    return hashlib.sha256(ESTIMATOR_FILE.read_bytes()).hexdigest()
 
 
 def samples(est: PhaseEstimator, walk: dict[str, np.ndarray]) -> np.ndarray:

@@ -159,6 +159,12 @@ CONTROLLERS = {
 }
 
 
+def entrains(controller: str) -> bool:
+    """Whether ``controller`` (:data:`CONTROLLERS`) forces the CPG with the estimated phase, so that
+    its rollouts need the phase estimator (:func:`cpgjax.biped.feedback.estimator`)."""
+    return CONTROLLERS[controller]["entrain"] > 0
+
+
 class Push(eqx.Module):
     """An external force on the trunk's centre of mass: ``force`` N along ``direction`` (rad in the
     sagittal plane, 0 forward, pi/2 up) for ``duration`` s, starting at the first time after

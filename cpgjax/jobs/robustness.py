@@ -16,7 +16,8 @@ three. Every finished batch is appended to ``DIR/results.csv``
 (one row per rollout: its scenario and its :class:`~cpgjax.biped.walker.Outcome`) and flushed, so
 an interrupted study keeps what it finished; run again with the same settings, it redraws the
 same scenarios and does only the rows missing from the file. ``DIR/config.json`` records the
-settings; a run with other settings into the same folder is refused, naming what differs.
+settings (the parameter sets, and where the controller entrains, the phase estimator's
+fingerprint); a run with other settings into the same folder is refused, naming what differs.
 
 ``DIR/summary.json`` holds ``n`` (scenarios per oscillator), ``rollouts``, ``fall_rate`` (all
 rollouts), ``fall_rate_by_oscillator``, per oscillator its fall rate with a Wilson 95 % interval,
@@ -77,6 +78,7 @@ def _config(n, seed, duration_s, controller, gains, randomisation) -> dict:
         else None,
         "oscillators": list(OSCILLATORS),
         "basis": optimise.BASIS,
+        "estimator": feedback.fingerprint() if walker.entrains(controller) else None,
         "randomisation": dataclasses.asdict(randomisation),
     }
 
@@ -134,7 +136,7 @@ def compute(
     todo = np.flatnonzero(left).tolist()
     table = optimise.held_out(n, r, seed)
     bases = {oscillator: optimise.walker_for(oscillator, controller, gains) for oscillator in OSCILLATORS}
-    run = _runner(round(duration_s / TIMESTEP_S), mesh, controller in ("entrain", "closed"))
+    run = _runner(round(duration_s / TIMESTEP_S), mesh, walker.entrains(controller))
     size = min(batch_size, n)
 
     new_file = not path.exists()
