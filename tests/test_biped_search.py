@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cpgjax.biped import optimise
+from cpgjax.biped import feedback, optimise
 from cpgjax.biped import walker as W
 from cpgjax.biped.robustness import Randomisation, wilson
 from cpgjax.cli import main
@@ -97,6 +97,7 @@ def test_search_job_resumes_its_generations_and_refuses_other_settings(tmp_path,
     shipped = json.loads((fresh / "searched.json").read_text())
     one = shipped["sets"]["hybrid"]["open"]
     assert one["parameters"] == whole["searches"]["hybrid-open"]["final_mean"] and one["generations"] == 2
+    assert [row["best_score"] for row in one["convergence"]] == [row["best_score"] for row in history[1]]
     assert one["held_out"]["fall_rate"] == held["fall_rate"] and shipped["settings"] == whole["settings"]
     with pytest.raises(Exception, match="population: 8 there, 10 now"):
         search_job.run(resumed, generations=2, **dict(settings, population=10))
@@ -107,6 +108,8 @@ def test_the_shipped_searched_sets_cover_every_family_and_controller_inside_thei
     assert shipped["settings"]["held_out"] >= 512 and shipped["settings"]["randomisation"] == json.loads(
         json.dumps(dataclasses.asdict(Randomisation()))
     )
+    # the entraining sets were searched with the estimator that ships beside them
+    assert shipped["settings"]["estimator"] == feedback.fingerprint()
     for family in optimise.FAMILIES:
         assert set(shipped["sets"][family]) == set(W.CONTROLLERS)
         for controller, one in shipped["sets"][family].items():
@@ -116,6 +119,7 @@ def test_the_shipped_searched_sets_cover_every_family_and_controller_inside_thei
                 assert box[k][0] <= v <= box[k][1], (family, controller, k)
             held = one["held_out"]
             assert held["scenarios"] == shipped["settings"]["held_out"]
+            assert [row["generation"] for row in one["convergence"]] == list(range(one["generations"]))
             fell = round(held["fall_rate"] * held["scenarios"])
             assert held["fall_rate_wilson95"] == pytest.approx(wilson(fell, held["scenarios"]))
         rates = {c: one["held_out"]["fall_rate"] for c, one in shipped["sets"][family].items()}
@@ -144,7 +148,7 @@ def test_the_searched_walker_carries_its_set():
 def test_every_shipped_set_walks_unpushed():
     """The shipped sets still walk under this code: each family's five controllers on the nominal
     body, 10 s without a push, in one batch of 15."""
-    from cpgjax.biped import feedback, model
+    from cpgjax.biped import model
 
     names = [(f, c) for f in optimise.FAMILIES for c in W.CONTROLLERS]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *[optimise.searched_walker(f, c) for f, c in names])

@@ -184,7 +184,8 @@ SEARCHED = Path(__file__).with_name("searched.json")
 @functools.cache
 def searched() -> dict:
     """The shipped searched sets: ``settings`` and ``machine`` of the search that found them, and
-    ``sets[family][controller]`` with its ``parameters`` (the final mean), ``generations`` and
+    ``sets[family][controller]`` with its ``parameters`` (the final mean), ``generations``, its
+    ``convergence`` (per generation: best and mean score of the population, walked fraction) and
     ``held_out`` fall rates (fractions, with Wilson 95 % intervals)."""
     return json.loads(SEARCHED.read_text())
 

@@ -8,17 +8,17 @@ score, walked fraction, the population's median speed and step length, the mean 
 candidate) and ``state.npz`` (the CMA-ES state after them). Both are rewritten (atomically) after
 every generation, so an interrupted search keeps its finished generations; run again with the same
 settings, it goes on from there, also to more generations than before (``DIR/config.json``
-records the settings but the number of generations; other settings into the same folder are
-refused, naming what differs).
+records the settings but the number of generations, and where a controller entrains, the phase
+estimator's fingerprint; other settings into the same folder are refused, naming what differs).
 
 Then the initial mean (the nominal set) and the final mean are evaluated on the same
 ``held_out`` scenarios, from a seed stream no generation draws from: fall rate with its Wilson
 95 % interval, overall and for pushes up to 100 N, mean score, median speed and step length
 (reported, never scored). ``DIR/summary.json`` has one entry per search and ``table``: family,
 controller, held-out fall rates of the initial and the final mean. ``DIR/searched.json`` holds
-the final means with their held-out figures and the settings, in the form the package ships
-(:func:`cpgjax.biped.optimise.searched`): copied to ``cpgjax/biped/searched.json``, a run's sets
-become the walk and robustness jobs' defaults.
+the final means with their held-out figures, their convergence curves and the settings, in the
+form the package ships (:func:`cpgjax.biped.optimise.searched`): copied to
+``cpgjax/biped/searched.json``, a run's sets become the walk and robustness jobs' defaults.
 """
 
 from __future__ import annotations
@@ -33,11 +33,14 @@ import jax
 import numpy as np
 from jax.sharding import Mesh
 
-from ..biped import optimise, robustness
+from ..biped import feedback, optimise, robustness
 from ..biped import walker as W
 from ..errors import UsageError
 from ..plot.search import figures
 from . import check_config, machine_info, mesh_from_args, run_job, strict
+
+#: the columns of each generation that searched.json keeps: the search's convergence curve
+CONVERGENCE = ("generation", "best_score", "mean_score", "walked_fraction")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -247,6 +250,7 @@ def compute(
         "held_out": held_out,
         "seed": seed,
         "std_init": std_init,
+        "estimator": feedback.fingerprint() if any(W.entrains(c) for c in controllers) else None,
         "randomisation": dataclasses.asdict(r),
     }
     check_config(out, settings, "search")
@@ -293,11 +297,12 @@ def compute(
         for which in v["held_out"].values():
             which.pop("fell", None)
     shipped = {"settings": settings, "machine": summary["machine"], "sets": {}}
-    for one in summary["searches"].values():
+    for name, one in summary["searches"].items():
         final = one["held_out"]["final"]
         shipped["sets"].setdefault(one["family"], {})[one["controller"]] = {
             "parameters": one["final_mean"],
             "generations": one["generations"],
+            "convergence": [{k: row[k] for k in CONVERGENCE} for row in runs[name]["history"]],
             "held_out": {k: v for k, v in final.items() if k not in ("parameters", "mean_score")},
         }
     text = json.dumps(strict(shipped), indent=1, allow_nan=False).encode()
