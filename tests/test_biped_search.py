@@ -13,7 +13,7 @@ import pytest
 
 from cpgjax.biped import feedback, optimise
 from cpgjax.biped import walker as W
-from cpgjax.biped.robustness import Randomisation, wilson
+from cpgjax.biped.robustness import Randomisation, paired, wilson
 from cpgjax.cli import main
 from cpgjax.jobs import search as search_job
 
@@ -32,6 +32,18 @@ def test_wilson_interval_matches_its_closed_form():
     low, high = wilson(5, 10)
     assert low == pytest.approx(1 - high) and low == pytest.approx(0.2366, abs=1e-4)
     assert wilson(0, 0) is None
+
+
+def test_paired_counts_the_discordant_scenarios_with_mcnemars_exact_p():
+    # 3 scenarios fell with a only, 1 with b only: z = 2 / 2, p = 2 (1 + 4) / 16 (binomial, n = 4)
+    one = paired([1, 1, 1, 0, 0, 1], [0, 0, 0, 0, 1, 1])
+    assert one == {"only_a": 3, "only_b": 1, "z": 1.0, "p": pytest.approx(0.625)}
+    # 0 against 10: p = 2 / 2^10
+    assert paired(np.zeros(10), np.ones(10))["p"] == pytest.approx(2 / 1024)
+    assert paired([0, 1], [1, 0]) == {"only_a": 1, "only_b": 1, "z": 0.0, "p": 1.0}
+    assert paired([0, 0], [0, 0])["p"] == 1.0
+    with pytest.raises(ValueError, match=r"shapes \(2,\) and \(3,\)"):
+        paired([0, 1], [0, 1, 1])
 
 
 def test_space_and_walker_check_their_names():

@@ -105,6 +105,11 @@ def test_robustness_study_resumes_on_eight_devices_and_refuses_other_settings(tm
     assert first["fall_rate"] == pytest.approx(sum(map(sum, fell.values())) / 12)
     for k, v in fell.items():
         assert first["fall_rate_by_oscillator"][k] == pytest.approx(sum(v) / 4)
+    # the families paired on the same scenarios, against the rows
+    for key, one in first["paired"].items():
+        a, b = (np.asarray(fell[k], bool) for k in key.split("-"))
+        assert (one["only_a"], one["only_b"]) == (int((a & ~b).sum()), int((b & ~a).sum()))
+    assert set(first["paired"]) == {"hybrid-vdp", "hybrid-rayleigh", "vdp-rayleigh"}
     # an interrupted study: the rows of scenario 3 never reached the file; it is redone sharded
     # over 8 devices (one batch of 3 x 3 lanes, padded to 16)
     kept = [line for line in lines if not line.startswith("3,")]
@@ -127,6 +132,15 @@ def test_robustness_study_resumes_on_eight_devices_and_refuses_other_settings(tm
     with pytest.raises(ValueError, match="gains: 'searched' there, 'nominal' now"):
         robustness_job.run(out, progress=False, **dict(settings, gains="nominal"))
     assert (out / "results.csv").read_text().splitlines() == resumed
+    # two studies compared scenario by scenario; not two on other scenarios
+    assert robustness_job.compare(out, out)["vdp"] == {"only_a": 0, "only_b": 0, "z": 0.0, "p": 1.0}
+    other_seed = tmp_path / "other-seed"
+    other_seed.mkdir()
+    (other_seed / "results.csv").write_text((out / "results.csv").read_text())
+    config = json.loads((out / "config.json").read_text())
+    (other_seed / "config.json").write_text(json.dumps(dict(config, seed=1)))
+    with pytest.raises(ValueError, match="scenarios differ in seed: 0 in .*, 1 in "):
+        robustness_job.compare(out, other_seed)
 
 
 def test_an_entraining_study_refuses_to_resume_after_the_estimator_is_retrained(tmp_path, monkeypatch):

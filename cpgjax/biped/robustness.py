@@ -19,7 +19,7 @@ import numpy as np
 from .model import BodyVariation
 from .walker import Push, Walker, retimed
 
-__all__ = ["COLUMNS", "GAINS", "Randomisation", "sample", "walkers", "wilson"]
+__all__ = ["COLUMNS", "GAINS", "Randomisation", "paired", "sample", "walkers", "wilson"]
 
 #: the "small pushes" of the fall-rate targets: up to this force (N)
 LOW_PUSH_N = 100.0
@@ -157,3 +157,22 @@ def wilson(k: int, n: int, z: float = 1.959964) -> list[float] | None:
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
     return [max(0.0, centre - half), min(1.0, centre + half)]
+
+
+def paired(fell_a, fell_b) -> dict:
+    """Two arms' falls on the same scenarios compared pairwise (McNemar's test): ``only_a`` and
+    ``only_b`` count the scenarios that fell with one arm only, ``z`` is ``(only_a - only_b) /
+    sqrt(only_a + only_b)`` (negative: ``a`` falls less) and ``p`` the two-sided exact binomial
+    p-value of that split (1.0 without such scenarios)."""
+    a, b = np.asarray(fell_a, bool), np.asarray(fell_b, bool)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"paired: the arms must be 1-d and of one length, got shapes {a.shape} and {b.shape}")
+    only_a, only_b = int((a & ~b).sum()), int((b & ~a).sum())
+    n = only_a + only_b
+    tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1)) / 2**n if n else 0.5
+    return {
+        "only_a": only_a,
+        "only_b": only_b,
+        "z": (only_a - only_b) / math.sqrt(n) if n else 0.0,
+        "p": min(1.0, 2 * tail),
+    }

@@ -22,7 +22,10 @@ fingerprint); a run with other settings into the same folder is refused, naming 
 ``DIR/summary.json`` holds ``n`` (scenarios per oscillator), ``rollouts``, ``fall_rate`` (all
 rollouts), ``fall_rate_by_oscillator``, per oscillator its fall rate with a Wilson 95 % interval,
 overall and for pushes up to 100 N, the sweeps of fall rate against push magnitude, gait
-phase and direction per oscillator, and recovery times; the figures show the sweeps.
+phase and direction per oscillator, recovery times, and ``paired``: the families against each
+other on the same scenarios (:func:`cpgjax.biped.robustness.paired`, McNemar's test); the figures
+show the sweeps. :func:`compare` pairs two finished studies on the same scenarios, e.g. the
+open and the closed loop.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
+import json
 import math
 import os
 import time
@@ -216,9 +220,47 @@ def _direction_of(angle: np.ndarray) -> np.ndarray:
     return np.argmin(gap, axis=1)
 
 
+def _fell_by_index(results: dict, oscillator: str, n: int) -> np.ndarray | None:
+    """``oscillator``'s falls by scenario index ``0..n-1``; None while a row is missing."""
+    mine = (results["oscillator"] == oscillator) & (results["index"] < n)
+    if len(set(results["index"][mine].tolist())) != n:
+        return None
+    out = np.zeros(n, bool)
+    out[results["index"][mine]] = results["fell"][mine]
+    return out
+
+
+def compare(a: str | Path, b: str | Path) -> dict:
+    """Two finished studies on the same scenarios (another controller or set), family by family:
+    :func:`cpgjax.biped.robustness.paired` of ``a``'s falls against ``b``'s (``only_a``: the
+    scenarios that fell in ``a`` only). Studies whose scenarios differ (``n``, ``seed``,
+    ``duration_s`` or the randomisation) are refused, naming the setting."""
+    studies = []
+    for folder in (Path(a), Path(b)):
+        if not (folder / "config.json").exists() or not (folder / "results.csv").exists():
+            raise UsageError(f"robustness compare: {folder} holds no finished study (config.json, results.csv)")
+        studies.append((json.loads((folder / "config.json").read_text()), _columns(_read(folder / "results.csv"))))
+    (config_a, results_a), (config_b, results_b) = studies
+    for key in ("n", "seed", "scenarios", "duration_s", "randomisation"):
+        if config_a.get(key) != config_b.get(key):
+            raise UsageError(
+                f"robustness compare: the studies' scenarios differ in {key}: {config_a.get(key)!r} in {a},"
+                f" {config_b.get(key)!r} in {b}"
+            )
+    n = config_a["n"]
+    out = {}
+    for oscillator in OSCILLATORS:
+        fell = [_fell_by_index(results, oscillator, n) for results in (results_a, results_b)]
+        if any(f is None for f in fell):
+            raise UsageError(f"robustness compare: {oscillator}'s {n} rows are not all in {a} and {b}; finish both")
+        out[oscillator] = robustness.paired(*fell)
+    return out
+
+
 def summarise(results: dict, n: int) -> dict:
     """The summary of the finished rows (module docstring)."""
     force_edges, phase_edges = sweep_edges(results)
+    by_index = {k: _fell_by_index(results, k, n) for k in OSCILLATORS}
     by = {}
     for oscillator in OSCILLATORS:
         mine = results["oscillator"] == oscillator
@@ -243,6 +285,13 @@ def summarise(results: dict, n: int) -> dict:
     return {
         "n": n,
         "rollouts": int(results["fell"].size),
+        # the families against each other, scenario by scenario (where both have every row)
+        "paired": {
+            f"{a}-{b}": robustness.paired(by_index[a], by_index[b])
+            for i, a in enumerate(OSCILLATORS)
+            for b in OSCILLATORS[i + 1 :]
+            if by_index[a] is not None and by_index[b] is not None
+        },
         "fall_rate": _rate(results["fell"]),
         "fall_rate_by_oscillator": {k: v["fall_rate"] for k, v in by.items()},
         "force_bins_n": force_edges.tolist(),
