@@ -1,9 +1,11 @@
 #!/usr/bin/env python
-"""Solver check: does the biped's cheap MJX solver change who falls?
+r"""Solver check: does the biped's cheap MJX solver change who falls?
 
 The same ``--n`` randomised push scenarios (:func:`cpgjax.biped.robustness.sample`, seed
 ``--seed``, :class:`~cpgjax.biped.robustness.Randomisation` defaults) are rolled out with the same
-controller (``--controller``, hybrid CPG) four ways:
+walker (``--family``, default hybrid, under ``--controller``, default the family's best measured
+one, with the shipped searched gains, or the nominal ones with ``--gains nominal``: what
+``cpgjax robustness`` runs) four ways:
 
 * **mjx shipped**: MJX with the shipped settings (Newton 2 / 6 iterations, pyramidal cones, the 4
   sole spheres colliding);
@@ -14,15 +16,24 @@ controller (``--controller``, hybrid CPG) four ways:
   replay of MJX's torques (which would drift away from any state it did not produce);
 * **c shipped**: C MuJoCo at the shipped settings (separates the engine from the settings).
 
+A way is ``ENGINE SETTINGS``, the engine ``mjx`` or ``c`` and the settings ``shipped``,
+``defaults`` or one of :data:`cpgjax.biped.model.DEFAULT_PARTS` (``solver``, ``cones``,
+``contacts``): the shipped model with that one of MuJoCo's defaults restored, to find which part
+of the cheap settings moves the outcome (``--ways "c shipped,c solver,c cones,c contacts,c defaults"``).
+
 For each pair it reports the disagreement in fall outcome (the share of scenarios that fell in
-one and not the other) with its Wilson 95 % interval, each way's fall rate (Wilson 95 %), and for
-the scenarios both walked the median absolute difference of the distance walked. The question
+one and not the other) with its Wilson 95 % interval and McNemar's exact test of the split
+(:func:`cpgjax.biped.robustness.paired`), each way's fall rate (Wilson 95 %), its falls under
+pushes up to 100 N and its median time of a fall, and for the scenarios both walked the median
+absolute difference of the distance walked. The question
 of the issue: is ``mjx shipped`` vs ``c defaults`` within the sampling error of ``mjx defaults``
 vs ``c defaults``?
 
-    python benchmarks/bench_biped_solver.py --n 128            # CPU, ~15 min on 2 cores
+    python benchmarks/bench_biped_solver.py --n 512 --batch 256 \
+        --ways "mjx shipped,c shipped,c solver,c cones,c contacts,c defaults"
     python benchmarks/bench_biped_solver.py --n 1024 --batch 1024 --json solver.json   # GPU
     python benchmarks/bench_biped_solver.py --n 512 --batch 256 --ways "mjx shipped,c shipped" --x64
+    python benchmarks/bench_biped_solver.py --n 128 --controller open --gains nominal   # the first check's walker
 
 ``--x64`` runs MJX in float64 too (the module sets float32 otherwise, so an environment's
 ``JAX_ENABLE_X64`` does not reach it).
@@ -48,6 +59,8 @@ import numpy as np  # noqa: E402
 from cpgjax.biped import feedback, model, optimise, robustness, walker  # noqa: E402
 
 WAYS = ("mjx shipped", "mjx defaults", "c defaults", "c shipped")
+ENGINES = ("mjx", "c")
+SETTINGS = ("shipped", "defaults", *model.DEFAULT_PARTS)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -56,8 +69,18 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--batch", type=int, default=64, help="scenarios per batch (default: %(default)s)")
     p.add_argument("--duration", type=float, default=8.0, help="simulated seconds (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="scenario seed (default: %(default)s)")
-    p.add_argument("--controller", default="open", choices=tuple(walker.CONTROLLERS))
-    p.add_argument("--ways", default=",".join(WAYS), help="comma list of %(default)s")
+    p.add_argument("--family", default="hybrid", choices=optimise.FAMILIES)
+    p.add_argument(
+        "--controller",
+        choices=tuple(walker.CONTROLLERS),
+        help="the feedback pathways (default: the family's best measured controller, optimise.best_controller)",
+    )
+    p.add_argument("--gains", default="searched", choices=optimise.GAINS, help="(default: %(default)s)")
+    p.add_argument(
+        "--ways",
+        default=",".join(WAYS),
+        help=f"comma list of ENGINE SETTINGS, ENGINE in {ENGINES}, SETTINGS in {SETTINGS} (default: %(default)s)",
+    )
     p.add_argument(
         "--x64",
         action="store_true",
@@ -69,15 +92,19 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def outcomes(way: str, table: dict, args) -> dict:
     """Every scenario of ``table`` rolled out the ``way`` (module docstring), in batches."""
+    engine, settings = way.split()
     shipped = model.load_model()
-    c_model = shipped if way.endswith("shipped") else model.default_settings()
+    if settings == "shipped":
+        c_model = shipped
+    else:
+        c_model = model.default_settings(parts=model.DEFAULT_PARTS if settings == "defaults" else (settings,))
     mx = model.put_model(c_model)
-    physics = model.c_physics(c_model) if way.startswith("c ") else model.step
-    estimator = feedback.estimator() if args.controller in ("entrain", "closed") else None
-    base = optimise.base_walker("hybrid", args.controller)
+    physics = model.c_physics(c_model) if engine == "c" else model.step
+    estimator = feedback.estimator() if walker.entrains(args.controller) else None
+    base = optimise.walker_for(args.family, args.controller, args.gains)
     n_steps = round(args.duration / float(shipped.opt.timestep))
     run = jax.jit(lambda w: walker.outcome(walker.rollout(mx, w, n_steps, estimator=estimator, physics=physics)[0], w))
-    fell, distance = [], []
+    fell, distance, t_fall = [], [], []
     t0 = time.perf_counter()
     for start in range(0, args.n, args.batch):
         rows = np.arange(start, min(start + args.batch, args.n))
@@ -86,22 +113,40 @@ def outcomes(way: str, table: dict, args) -> dict:
         out = run(batch)
         fell.append(np.asarray(out.fell)[: rows.size])
         distance.append(np.asarray(out.distance_m)[: rows.size])
+        t_fall.append(np.asarray(out.t_fall)[: rows.size])
     wall = time.perf_counter() - t0
-    fell, distance = np.concatenate(fell), np.concatenate(distance)
+    fell, distance, t_fall = np.concatenate(fell), np.concatenate(distance), np.concatenate(t_fall)
     k = int(fell.sum())
-    print(f"  {way}: fall rate {k / args.n:.3f} {robustness.wilson(k, args.n)} ({wall:.0f} s)", flush=True)
-    return {"fell": fell, "distance_m": distance, "wall_s": wall}
+    low = table["push_force_n"] <= robustness.LOW_PUSH_N
+    median_t = float(np.median(t_fall[fell])) if k else None
+    print(
+        f"  {way}: fall rate {k / args.n:.3f} {robustness.wilson(k, args.n)}, under pushes up to"
+        f" {robustness.LOW_PUSH_N:g} N {int(fell[low].sum())} of {int(low.sum())}, median fall at"
+        f" {'-' if median_t is None else f'{median_t:.2f}'} s ({wall:.0f} s)",
+        flush=True,
+    )
+    return {
+        "fell": fell,
+        "distance_m": distance,
+        "wall_s": wall,
+        "falls_up_to_100n": int(fell[low].sum()),
+        "pushes_up_to_100n": int(low.sum()),
+        "median_t_fall_s": median_t,
+    }
 
 
 def compare(a: dict, b: dict) -> dict:
     differ = a["fell"] != b["fell"]
     both = ~a["fell"] & ~b["fell"]
     gap = np.abs(a["distance_m"] - b["distance_m"])[both]
+    split = robustness.paired(a["fell"], b["fell"])
     return {
         "disagreement": float(differ.mean()),
         "disagreement_wilson95": robustness.wilson(int(differ.sum()), differ.size),
-        "fell_only_first": int((a["fell"] & ~b["fell"]).sum()),
-        "fell_only_second": int((~a["fell"] & b["fell"]).sum()),
+        "fell_only_first": split["only_a"],
+        "fell_only_second": split["only_b"],
+        "z": split["z"],
+        "p": split["p"],
         "both_walked": int(both.sum()),
         "median_distance_gap_m": float(np.median(gap)) if gap.size else None,
     }
@@ -110,11 +155,23 @@ def compare(a: dict, b: dict) -> dict:
 def main(argv=None) -> int:
     args = parse_args(argv)
     jax.config.update("jax_enable_x64", args.x64)  # before the model and the scenarios are built
+    if args.controller is None:
+        args.controller = optimise.best_controller(args.family)
     ways = [w.strip() for w in args.ways.split(",")]
-    unknown = [w for w in ways if w not in WAYS]
+    unknown = [w for w in ways if len(w.split()) != 2 or w.split()[0] not in ENGINES or w.split()[1] not in SETTINGS]
     if unknown:
-        raise SystemExit(f"bench_biped_solver: unknown ways {unknown}; choose from {WAYS}")
-    env = environment(n=args.n, batch=args.batch, duration_s=args.duration, controller=args.controller, x64=args.x64)
+        raise SystemExit(
+            f"bench_biped_solver: unknown ways {unknown}; a way is ENGINE SETTINGS, of {ENGINES} and {SETTINGS}"
+        )
+    env = environment(
+        n=args.n,
+        batch=args.batch,
+        duration_s=args.duration,
+        family=args.family,
+        controller=args.controller,
+        gains=args.gains,
+        x64=args.x64,
+    )
     table = robustness.sample(args.n, args.seed)
     results = {w: outcomes(w, table, args) for w in ways}
     rows = {}
@@ -122,12 +179,19 @@ def main(argv=None) -> int:
         rows[f"{a} vs {b}"] = compare(results[a], results[b])
         r = rows[f"{a} vs {b}"]
         interval = ", ".join(f"{x:.3f}" for x in r["disagreement_wilson95"])
-        print(f"  {a} vs {b}: fall outcomes differ in {r['disagreement']:.3f} [{interval}] of scenarios")
+        print(
+            f"  {a} vs {b}: fall outcomes differ in {r['disagreement']:.3f} [{interval}] of scenarios"
+            f" (fell with the first only {r['fell_only_first']}, the second only {r['fell_only_second']},"
+            f" p {r['p']:.2g})"
+        )
     figures = {
         "environment": env,
         "fall_rate": {w: float(results[w]["fell"].mean()) for w in ways},
         "fall_rate_wilson95": {w: robustness.wilson(int(results[w]["fell"].sum()), args.n) for w in ways},
         "wall_s": {w: results[w]["wall_s"] for w in ways},
+        "falls_up_to_100n": {w: results[w]["falls_up_to_100n"] for w in ways},
+        "pushes_up_to_100n": int(np.sum(table["push_force_n"] <= robustness.LOW_PUSH_N)),
+        "median_t_fall_s": {w: results[w]["median_t_fall_s"] for w in ways},
         "pairs": rows,
     }
     if args.json:

@@ -118,6 +118,42 @@ def test_model_matches_winters_table():
     assert d.sensordata.shape == (2,)
 
 
+def test_default_settings_restore_each_part_alone():
+    shipped = model.load_model()
+    capsules = shipped.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE
+    full = model.default_settings()
+    assert (full.opt.iterations, full.opt.ls_iterations, full.opt.cone) == (100, 50, mujoco.mjtCone.mjCONE_ELLIPTIC)
+    assert np.all(full.geom_contype[capsules] == 1)
+    solver = model.default_settings(parts=("solver",))
+    assert (solver.opt.iterations, solver.opt.ls_iterations) == (100, 50)
+    assert solver.opt.cone == shipped.opt.cone and np.all(solver.geom_contype == shipped.geom_contype)
+    cones = model.default_settings(parts=("cones",))
+    assert cones.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and cones.opt.iterations == shipped.opt.iterations
+    contacts = model.default_settings(parts=("contacts",))
+    assert np.all(contacts.geom_contype[capsules] == 1) and contacts.opt.cone == shipped.opt.cone
+    assert shipped.opt.iterations == model.load_model().opt.iterations and not np.any(shipped.geom_contype[capsules])
+    with pytest.raises(ValueError, match="'friction'"):
+        model.default_settings(parts=("friction",))
+
+
+def test_the_c_replay_steps_a_varied_body_as_mjx_does(mx):
+    """C MuJoCo through ``c_physics`` and MJX, from one state of a heavier, longer-legged body 3 m
+    down the floor: the fields the controller reads agree (a wrong subtree mass in C once put the
+    centre of mass 0.45 m off here)."""
+    v = model.vary(mx, model.BodyVariation(mass=(1.15, 0.85, 1.1, 0.9), length=1.05, friction=0.8))
+    d = model.make_data(v)
+    d = d.replace(qpos=d.qpos.at[model.ROOT_X].set(3.0).at[model.ROOT_Z].add(0.05), qvel=d.qvel.at[0].set(1.0))
+    c_step = jax.jit(model.c_physics(model.load_model()))
+    mjx_step = jax.jit(model.step)
+    a, b = d, d
+    for _ in range(20):
+        a, b = mjx_step(v, a), c_step(v, b)
+    for field in ("qpos", "qvel", "subtree_com", "cvel", "xpos"):
+        np.testing.assert_allclose(getattr(b, field), getattr(a, field), atol=2e-3, err_msg=field)
+    com = (v.body_mass[1:, None] * a.xipos[1:]).sum(0) / v.body_mass[1:].sum()
+    np.testing.assert_allclose(b.subtree_com[model.TRUNK_BODY], com, atol=2e-3)
+
+
 def test_vary_scales_masses_and_lengths(mx):
     v = model.vary(mx, model.BodyVariation(mass=(2.0, 1.0, 0.5, 1.0), length=1.1, friction=0.5))
     ids = model.layout()

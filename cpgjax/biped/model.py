@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import copy
 import functools
+from collections.abc import Sequence
 from pathlib import Path
 
 import equinox as eqx
@@ -46,6 +47,7 @@ __all__ = [
     "MODEL_XML",
     "BodyVariation",
     "c_physics",
+    "DEFAULT_PARTS",
     "default_settings",
     "load_model",
     "forward",
@@ -189,10 +191,22 @@ C_FIELDS = ("qpos", "qvel", "qacc_warmstart", "sensordata", "xpos", "xipos", "su
 VARIED = ("body_mass", "body_inertia", "body_ipos", "body_pos", "geom_pos", "geom_friction")
 
 
+def _sum_subtree_masses(m: mujoco.MjModel) -> None:
+    """Set ``m.body_subtreemass`` from ``m.body_mass``, as MJX sums them at every step. C MuJoCo
+    reads them from the model (``mj_setConst`` computed them for the nominal masses): without
+    this a lane whose masses :func:`vary` changed gets ``subtree_com`` scaled by its mass ratio
+    (0.5 m off after 5 m at +10 %), and ``cvel`` taken about that wrong point."""
+    total = np.array(m.body_mass)
+    for b in range(m.nbody - 1, 0, -1):  # children come after their parents
+        total[m.body_parentid[b]] += total[b]
+    m.body_subtreemass[:] = total
+
+
 def c_physics(m: mujoco.MjModel):
     """A physics step with the signature of :func:`step` that runs C MuJoCo's ``mj_step`` on ``m``
     (float64) instead of MJX, through :func:`jax.pure_callback`: each lane of a (vmapped) batch gets
-    its own ``MjModel`` copy with that lane's varied body (:data:`VARIED`), its state is set from
+    its own ``MjModel`` copy with that lane's varied body (:data:`VARIED`, and the subtree masses
+    summed from it as MJX does), its state is set from
     the data (time, ``qpos``, ``qvel``, the solver's warm start, ``ctrl``, ``xfrc_applied``), and
     :data:`C_FIELDS` of the stepped data come back. Pass it as ``physics=`` to
     :func:`cpgjax.biped.walker.rollout` to run the same controller (CPG, feedback, measurements) on
@@ -218,6 +232,7 @@ def c_physics(m: mujoco.MjModel):
             mi, d = lane(i)
             for name, values in zip(VARIED, varied, strict=True):
                 getattr(mi, name)[:] = values[i]
+            _sum_subtree_masses(mi)
             d.time = flat[0][i]
             d.qpos[:], d.qvel[:], d.qacc_warmstart[:], d.ctrl[:] = flat[1][i], flat[2][i], flat[3][i], flat[4][i]
             d.xfrc_applied[:] = flat[5][i]
@@ -235,14 +250,26 @@ def c_physics(m: mujoco.MjModel):
     return physics
 
 
-def default_settings(m: mujoco.MjModel | None = None) -> mujoco.MjModel:
-    """The biped (or ``m``) at MuJoCo's solver defaults, as the solver check compares: Newton with
-    100 iterations and 50 line-search iterations, elliptic friction cones, and every geom of the
-    legs colliding with the floor (the capsules too, not only the sole spheres)."""
+#: the three ways the shipped settings depart from MuJoCo's defaults (module docstring)
+DEFAULT_PARTS = ("solver", "cones", "contacts")
+
+
+def default_settings(m: mujoco.MjModel | None = None, parts: Sequence[str] = DEFAULT_PARTS) -> mujoco.MjModel:
+    """The biped (or ``m``) at MuJoCo's solver defaults, as the solver check compares. ``parts``
+    picks which of :data:`DEFAULT_PARTS` to restore, the others staying as shipped (to find which
+    one moves an outcome): ``"solver"``, Newton with 100 iterations and 50 line-search iterations;
+    ``"cones"``, elliptic friction cones; ``"contacts"``, every geom of the legs colliding with the
+    floor (the capsules too, not only the sole spheres)."""
+    unknown = [p for p in parts if p not in DEFAULT_PARTS]
+    if unknown:
+        raise ValueError(f"default_settings: unknown parts {unknown}; choose from {DEFAULT_PARTS}")
     m = copy.copy(load_model() if m is None else m)
-    m.opt.iterations, m.opt.ls_iterations = 100, 50
-    m.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-    m.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
-    capsules = m.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE
-    m.geom_contype[capsules] = 1
+    if "solver" in parts:
+        m.opt.iterations, m.opt.ls_iterations = 100, 50
+        m.opt.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    if "cones" in parts:
+        m.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    if "contacts" in parts:
+        capsules = m.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE
+        m.geom_contype[capsules] = 1
     return m
