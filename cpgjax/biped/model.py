@@ -23,6 +23,10 @@ H100 at a batch of 32768 the bare step runs 1.27e7 steps/s):
   were searched with Newton);
 * a 5 ms timestep (200 Hz, a real biped's control rate), semi-implicit Euler; joint armature
   0.02 kg m^2 keeps the explicit PD torques of the light feet stable at that step.
+
+``benchmarks/bench_biped_solver.py`` checks these settings against MuJoCo's defaults
+(:func:`default_settings`) in C MuJoCo (:func:`c_physics`): with the shipped searched sets they
+do not change who falls beyond the sampling error; the nominal set falls more at them.
 """
 
 from __future__ import annotations
