@@ -61,6 +61,8 @@ from cpgjax.biped import feedback, model, optimise, robustness, walker  # noqa: 
 WAYS = ("mjx shipped", "mjx defaults", "c defaults", "c shipped")
 ENGINES = ("mjx", "c")
 SETTINGS = ("shipped", "defaults", *model.DEFAULT_PARTS)
+#: the MuJoCo defaults each setting restores
+PARTS = {"shipped": (), "defaults": model.DEFAULT_PARTS} | {part: (part,) for part in model.DEFAULT_PARTS}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -93,16 +95,12 @@ def parse_args(argv=None) -> argparse.Namespace:
 def outcomes(way: str, table: dict, args) -> dict:
     """Every scenario of ``table`` rolled out the ``way`` (module docstring), in batches."""
     engine, settings = way.split()
-    shipped = model.load_model()
-    if settings == "shipped":
-        c_model = shipped
-    else:
-        c_model = model.default_settings(parts=model.DEFAULT_PARTS if settings == "defaults" else (settings,))
+    c_model = model.default_settings(parts=PARTS[settings])
     mx = model.put_model(c_model)
     physics = model.c_physics(c_model) if engine == "c" else model.step
     estimator = feedback.estimator() if walker.entrains(args.controller) else None
     base = optimise.walker_for(args.family, args.controller, args.gains)
-    n_steps = round(args.duration / float(shipped.opt.timestep))
+    n_steps = round(args.duration / float(c_model.opt.timestep))
     run = jax.jit(lambda w: walker.outcome(walker.rollout(mx, w, n_steps, estimator=estimator, physics=physics)[0], w))
     fell, distance, t_fall = [], [], []
     t0 = time.perf_counter()
@@ -130,19 +128,18 @@ def outcomes(way: str, table: dict, args) -> dict:
         "distance_m": distance,
         "wall_s": wall,
         "falls_up_to_100n": int(fell[low].sum()),
-        "pushes_up_to_100n": int(low.sum()),
         "median_t_fall_s": median_t,
     }
 
 
 def compare(a: dict, b: dict) -> dict:
-    differ = a["fell"] != b["fell"]
     both = ~a["fell"] & ~b["fell"]
     gap = np.abs(a["distance_m"] - b["distance_m"])[both]
     split = robustness.paired(a["fell"], b["fell"])
+    differ, n = split["only_a"] + split["only_b"], a["fell"].size
     return {
-        "disagreement": float(differ.mean()),
-        "disagreement_wilson95": robustness.wilson(int(differ.sum()), differ.size),
+        "disagreement": differ / n,
+        "disagreement_wilson95": robustness.wilson(differ, n),
         "fell_only_first": split["only_a"],
         "fell_only_second": split["only_b"],
         "z": split["z"],
@@ -158,7 +155,8 @@ def main(argv=None) -> int:
     if args.controller is None:
         args.controller = optimise.best_controller(args.family)
     ways = [w.strip() for w in args.ways.split(",")]
-    unknown = [w for w in ways if len(w.split()) != 2 or w.split()[0] not in ENGINES or w.split()[1] not in SETTINGS]
+    valid = {f"{engine} {settings}" for engine in ENGINES for settings in SETTINGS}
+    unknown = [w for w in ways if w not in valid]
     if unknown:
         raise SystemExit(
             f"bench_biped_solver: unknown ways {unknown}; a way is ENGINE SETTINGS, of {ENGINES} and {SETTINGS}"

@@ -195,15 +195,16 @@ C_FIELDS = ("qpos", "qvel", "qacc_warmstart", "sensordata", "xpos", "xipos", "su
 VARIED = ("body_mass", "body_inertia", "body_ipos", "body_pos", "geom_pos", "geom_friction")
 
 
-def _sum_subtree_masses(m: mujoco.MjModel) -> None:
-    """Set ``m.body_subtreemass`` from ``m.body_mass``, as MJX sums them at every step. C MuJoCo
-    reads them from the model (``mj_setConst`` computed them for the nominal masses): without
-    this a lane whose masses :func:`vary` changed gets ``subtree_com`` scaled by its mass ratio
-    (0.5 m off after 5 m at +10 %), and ``cvel`` taken about that wrong point."""
-    total = np.array(m.body_mass)
+def _subtree_matrix(m: mujoco.MjModel) -> np.ndarray:
+    """``(nbody, nbody)``: row ``i`` is 1 on body ``i`` and its descendants, so that ``matrix @
+    body_mass`` gives the subtree masses as MJX sums them at every step. C MuJoCo reads them from
+    the model (``mj_setConst`` computed them for the nominal masses): a lane whose masses
+    :func:`vary` changed needs them set, or its ``subtree_com`` is scaled by its mass ratio (0.5 m
+    off after 5 m at +10 %) and its ``cvel`` taken about that wrong point."""
+    matrix = np.eye(m.nbody)
     for b in range(m.nbody - 1, 0, -1):  # children come after their parents
-        total[m.body_parentid[b]] += total[b]
-    m.body_subtreemass[:] = total
+        matrix[m.body_parentid[b]] += matrix[b]
+    return matrix
 
 
 def c_physics(m: mujoco.MjModel):
@@ -216,6 +217,7 @@ def c_physics(m: mujoco.MjModel):
     :func:`cpgjax.biped.walker.rollout` to run the same controller (CPG, feedback, measurements) on
     C MuJoCo: a replay of the closed loop, not of MJX's torques."""
     pool: dict[int, tuple[mujoco.MjModel, mujoco.MjData]] = {}
+    subtree = _subtree_matrix(m)
 
     def lane(i: int):
         if i not in pool:
@@ -236,7 +238,7 @@ def c_physics(m: mujoco.MjModel):
             mi, d = lane(i)
             for name, values in zip(VARIED, varied, strict=True):
                 getattr(mi, name)[:] = values[i]
-            _sum_subtree_masses(mi)
+            mi.body_subtreemass[:] = subtree @ mi.body_mass
             d.time = flat[0][i]
             d.qpos[:], d.qvel[:], d.qacc_warmstart[:], d.ctrl[:] = flat[1][i], flat[2][i], flat[3][i], flat[4][i]
             d.xfrc_applied[:] = flat[5][i]
