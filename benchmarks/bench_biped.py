@@ -24,8 +24,9 @@ agreement: the first ``--agree-steps`` steps of the nominal rollout replayed in 
 same state stay within a few millimetres of MJX's (the same model in two engines, float32 against
 float64). ``--ablation B`` also times bare ``mjx.step`` at batch B for the model's settings
 against the alternatives they were chosen over (:data:`VARIANTS`). Targets (reported, never
-asserted): >= 6e6 biped-steps/s at B = 32768 on one GPU,
->= 10x the all-core ``mujoco.rollout`` rate, the CPG under 5 % of the step.
+asserted): with ``--controller closed``, >= 1e7 biped-steps/s at B = 32768 on one GPU,
+>= 10x the all-core ``mujoco.rollout`` rate, the CPG and phase estimator together under 5 % of
+the step.
 
     python benchmarks/bench_biped.py --help
 """

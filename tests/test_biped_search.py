@@ -55,6 +55,27 @@ def test_space_and_walker_check_their_names():
         optimise.base_walker("hopf", "open")
 
 
+def test_every_controller_s_candidates_make_a_batch_of_the_same_types():
+    """evaluate's one compiled rollout serves every controller's search: two controllers' batches
+    differ in their values alone (a weakly typed default gain, left as a Python number where the
+    other controller searches it, would compile the rollout again)."""
+    from cpgjax.biped import robustness
+
+    table = robustness.sample(2, 0)
+
+    def avals(controller):
+        base = W.with_controller(W.default_walker(), controller)
+        box = optimise.space(controller)
+        lanes = {k: np.repeat([low, high], 2) for k, (low, high) in box.items()}
+        batch = robustness.walkers(optimise.with_parameters(base, lanes), {k: np.tile(v, 2) for k, v in table.items()})
+        leaves, tree = jax.tree.flatten(batch)
+        return tree, [(x.shape, x.dtype, x.weak_type) for x in leaves]
+
+    first = avals("open")
+    for controller in W.CONTROLLERS:
+        assert avals(controller) == first, controller
+
+
 def test_the_searched_mean_beats_the_initial_mean_on_held_out_scenarios():
     """A search from a trunk without control (it falls within the horizon) over the trunk's gains."""
     base = W.default_walker()
