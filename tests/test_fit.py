@@ -168,7 +168,8 @@ def test_fit_job_resumes_after_sigkill(tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "cpgjax.cli", "fit", "--data", str(tmp_path / "data"), "--format", "csv"]
     cmd += ["--joints", "hip", "--batch-size", "1", "--steps", "10", "--out", str(out)]
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    # the resumed process reads the killed one's compiled code from a persistent cache
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "xla")}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     results = out / "results.csv"
     deadline = time.time() + 300
