@@ -203,6 +203,11 @@ def test_isochron_map_matches_direct_asymptotic_phase(true_cycle):
     assert float(iso.error) < 0.01
     # jits and vmaps like any function of arrays
     assert float(jax.jit(lambda p: iso(p))(jnp.asarray(points[7]))) == pytest.approx(float(mapped[7]), abs=1e-6)
+    # and in float64: a vmapped lookup's slice indices share one integer dtype (a bare 0 was
+    # int64 beside the int32 cell index, which the batched slice refused)
+    with jax.enable_x64(True):
+        wide = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), iso)
+        np.testing.assert_allclose(jax.vmap(wide)(jnp.asarray(points, jnp.float64)), mapped, atol=1e-5)
 
 
 # --- the online estimator -----------------------------------------------------------------------

@@ -87,7 +87,7 @@ class IsochronMap(eqx.Module):
         u = jnp.clip((state - self.lo) / (self.hi - self.lo) * (g - 1), 0.0, g - 1.0)
         i = jnp.clip(jnp.floor(u), 0, g - 2).astype(jnp.int32)
         fx, fy = u[0] - i[0], u[1] - i[1]
-        t = jax.lax.dynamic_slice(self.table, (i[0], i[1], 0), (2, 2, 2))
+        t = jax.lax.dynamic_slice(self.table, (i[0], i[1], jnp.zeros_like(i[0])), (2, 2, 2))  # one index dtype, x64 too
         value = (1 - fx) * (1 - fy) * t[0, 0] + fx * (1 - fy) * t[1, 0] + (1 - fx) * fy * t[0, 1] + fx * fy * t[1, 1]
         return jnp.mod(jnp.arctan2(value[1], value[0]), 2 * jnp.pi)
 
