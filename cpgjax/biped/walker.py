@@ -207,12 +207,7 @@ class Walker(eqx.Module):
         ready for :func:`equinox.tree_at` to give each lane its own values. Every leaf is strongly
         typed: a default left as a Python number would be weakly typed, so a batch whose lanes set
         it (a searched gain) and one whose lanes do not would compile the rollout twice."""
-
-        def copies(x):
-            x = jnp.asarray(x)
-            return jnp.broadcast_to(jnp.asarray(x, x.dtype), (n,) + x.shape)
-
-        return jax.tree.map(copies, self)
+        return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.result_type(x)), (n,) + jnp.shape(x)), self)
 
 
 def default_walker(
