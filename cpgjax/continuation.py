@@ -61,7 +61,17 @@ from jax.sharding import Mesh
 from jaxtyping import Array
 
 from .errors import CpgjaxError
-from .limit_cycle import Field, LimitCycle, _advance, _check_system, _flow, _is_network, _section_index, _states
+from .limit_cycle import (
+    Field,
+    LimitCycle,
+    _advance,
+    _check_system,
+    _eigvals,
+    _flow,
+    _is_network,
+    _section_index,
+    _states,
+)
 from .network import SwitchedNetwork, vector_field
 from .sharding import map_batch
 from .simulate import _cast, _lanes_last
@@ -269,17 +279,6 @@ def _tangent(J, previous):
     return t / jnp.linalg.norm(t)
 
 
-def _multipliers(DP):
-    if DP.shape[-1] == 1:
-        return DP[..., 0].astype(jnp.result_type(DP.dtype, jnp.complex64))
-    if DP.shape[-1] == 2:
-        half_trace = 0.5 * (DP[0, 0] + DP[1, 1])
-        disc = half_trace**2 - (DP[0, 0] * DP[1, 1] - DP[0, 1] * DP[1, 0])
-        root = jnp.sqrt(disc.astype(jnp.result_type(disc.dtype, jnp.complex64)))
-        return jnp.stack([half_trace + root, half_trace - root])
-    return jnp.linalg.eigvals(DP)
-
-
 def _tests(mult: Array, tangent: Array) -> tuple[Array, Array, Array, Array]:
     """Test functions ``(fold, period doubling, torus, complex outside)`` of points with
     multipliers ``mult`` (``(..., d - 1)``) and tangents ``(..., d + 1)``."""
@@ -388,7 +387,7 @@ def _run_branch(system, u0, t0, c: _Setup, st: _Static, cfg: dict, hopf_start):
         # rate there): it flips where the branch runs through an equilibrium (a Hopf point) and
         # comes back as the same cycles seen at their other crossing
         sense = jnp.sign(J[st.k, st.d - 1]).astype(jnp.int32)
-        return t, _multipliers(DP).astype(cplx), amp, sense
+        return t, _eigvals(DP).astype(cplx), amp, sense
 
     if hopf_start:
         t_first = t0
@@ -803,7 +802,7 @@ def _bisect_one(system, u, t, h, which, c: _Setup, st: _Static, tol: float, max_
         un, ok, _ = _correct(system, u + sigma * t, t, c, st, tol, max_newton)
         J, DP = _linearise(un, system, c, st)
         tn = _tangent(J, t)
-        mult = _multipliers(DP)
+        mult = _eigvals(DP)
         fold, pd, ns, _ = _tests(mult, tn)
         value = jnp.stack([fold, pd, ns])[which]
         return un, value, ok, mult
@@ -944,9 +943,11 @@ def _fold_correct(system, w_pred, tangent, c, fs, qscale, border, tol, max_newto
 
 def _border(J, d: int):
     """The bordering vectors of :func:`_fold_equations`: the left and right singular vectors of the
-    smallest singular value of ``J``'s square part."""
-    U, _, Vt = jnp.linalg.svd(J[:, :d])
-    return U[:, -1], Vt[-1]
+    smallest singular value of ``J``'s square part; NaN where ``J`` is not finite (which cuSolver
+    is not given, as in :func:`cpgjax.limit_cycle._eigvals`)."""
+    finite = jnp.all(jnp.isfinite(J))
+    U, _, Vt = jnp.linalg.svd(jnp.where(finite, J[:, :d], 0))
+    return jnp.where(finite, U[:, -1], jnp.nan), jnp.where(finite, Vt[-1], jnp.nan)
 
 
 @eqx.filter_jit
@@ -963,7 +964,7 @@ def _fold_point(system, w, t_prev, c, fs, qscale, border):
     u, s = _fold_split(w, system, fs, qscale)
     J, DP = _linearise(u, s, c, fs.st)
     state, period, p = _unpack(u, c, fs.st)
-    return tangent, _border(J, fs.st.d), _multipliers(DP), state, period, p
+    return tangent, _border(J, fs.st.d), _eigvals(DP), state, period, p
 
 
 def _fold_row(p, q, period, state, mult) -> tuple:
@@ -1149,7 +1150,7 @@ def _hopf_test(system, selectors, y, p, tol, max_newton):
     s = _set(system, selectors, p)
     f = _field_fn(s)
     y_eq, ok = _equilibrium(f, y, tol, max_newton)
-    eig = jnp.linalg.eigvals(jax.jacfwd(f)(y_eq))
+    eig = _eigvals(jax.jacfwd(f)(y_eq))
     is_complex = jnp.abs(jnp.imag(eig)) > 1e-8 * (1 + jnp.abs(eig))
     re = jnp.where(is_complex, jnp.real(eig), -jnp.inf)
     best = jnp.max(re)

@@ -200,12 +200,21 @@ class LimitCycle(eqx.Module):
 
 
 def _eigvals(m: Array) -> Array:
-    if m.shape[-1] == 2:  # closed form: differentiable and runs on every backend
+    """Eigenvalues of one square matrix ``m`` (vmap it for a batch), complex, and NaN where ``m``
+    is not finite. Sizes 1 and 2 are closed forms (differentiable, every backend). Larger ones go
+    to ``jnp.linalg.eigvals`` with a non-finite matrix replaced by zeros first: on CUDA (JAX 0.11)
+    cuSolver's ``geev`` fails the whole batched call on one NaN, so a single diverged lane would
+    otherwise lose every lane's result."""
+    cplx = jnp.result_type(m.dtype, jnp.complex64)
+    if m.shape[-1] == 1:
+        return m[0].astype(cplx)
+    if m.shape[-1] == 2:
         half_trace = 0.5 * (m[0, 0] + m[1, 1])
         discriminant = half_trace**2 - (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0])
-        root = jnp.sqrt(discriminant.astype(jnp.result_type(discriminant.dtype, jnp.complex64)))
+        root = jnp.sqrt(discriminant.astype(cplx))
         return jnp.stack([half_trace + root, half_trace - root])
-    return jnp.linalg.eigvals(m)
+    finite = jnp.all(jnp.isfinite(m))
+    return jnp.where(finite, jnp.linalg.eigvals(jnp.where(finite, m, 0)), jnp.nan)
 
 
 def _section_index(system, reference: int | None) -> int:

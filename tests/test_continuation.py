@@ -316,3 +316,21 @@ def test_rossler_period_doubling(x64):
     np.testing.assert_allclose(b.period[-1], 5.88108845586, rtol=1e-8)
     np.testing.assert_allclose(b.state[-1], [0.0, 6.09176831742, 1.29973195919], atol=1e-7)
     np.testing.assert_allclose(np.sort(b.multipliers[-1].real), [-2.403953527, 0.0], atol=1e-7)
+
+
+def test_fold_bordering_of_a_non_finite_jacobian_is_nan_without_an_svd_of_it(monkeypatch):
+    # cuSolver's batched solvers fail every lane on one non-finite matrix (see
+    # test_limit_cycle's diverged-lane test): such a Jacobian never reaches the SVD
+    svd = jnp.linalg.svd
+
+    def finite_only(a, *args, **kwargs):
+        assert np.all(np.isfinite(np.asarray(a))), "a non-finite matrix reached the SVD"
+        return svd(a, *args, **kwargs)
+
+    monkeypatch.setattr(jnp.linalg, "svd", finite_only)
+    J = jnp.asarray(np.random.default_rng(0).normal(size=(3, 4)))
+    u, v = ct._border(J.at[1, 2].set(jnp.nan), 3)
+    assert np.all(np.isnan(np.asarray(u))) and np.all(np.isnan(np.asarray(v)))
+    u, v = ct._border(J, 3)  # the smallest singular value's vectors: J u ~ s v, both unit
+    s = np.linalg.svd(np.asarray(J)[:, :3], compute_uv=False)[-1]
+    np.testing.assert_allclose(np.abs(np.asarray(J)[:, :3] @ np.asarray(v)), np.abs(s * np.asarray(u)), atol=1e-5)

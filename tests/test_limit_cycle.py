@@ -261,3 +261,34 @@ def test_batch_of_fields_with_shared_scalars(x64):
     np.testing.assert_allclose(
         c.leading_multiplier, np.exp(-2 * GAMMA * MU * 2 * np.pi / np.array([1, 2, 3])), rtol=1e-5
     )
+
+
+def _batch_failing_eigvals(m):
+    """``jnp.linalg.eigvals`` as cuSolver's ``geev`` behaves on CUDA (JAX 0.11): one non-finite
+    matrix fails the whole batched call (a vmapped callback sees the whole batch)."""
+
+    def host(a):
+        if not np.all(np.isfinite(a)):
+            raise RuntimeError("geev: a non-finite matrix in the batch")
+        return np.linalg.eigvals(a).astype(np.result_type(a.dtype, np.complex64))
+
+    dtype = jnp.result_type(m.dtype, jnp.complex64)
+    return jax.pure_callback(host, jax.ShapeDtypeStruct(m.shape[:-1], dtype), m, vmap_method="expand_dims")
+
+
+def test_a_diverged_lane_does_not_fail_the_batch_s_multipliers(monkeypatch):
+    # a Hopf cycle in (x, y) beside z' = a z: the lane with a > 0 overflows, and its monodromy
+    # matrix with it; the others' multipliers must still come back (on the GPU they did not)
+    def field(t, y, a):
+        r2 = y[0] ** 2 + y[1] ** 2
+        return jnp.stack([y[0] - y[1] - r2 * y[0], y[0] + y[1] - r2 * y[1], a * y[2]])
+
+    monkeypatch.setattr(jnp.linalg, "eigvals", _batch_failing_eigvals)
+    batch = lc.Field(field, jnp.array([-1.0, 4.0, -0.5]))
+    c = lc.find_limit_cycle(batch, jnp.array([0.5, 0.0, 0.1]), period=6.0)
+    status = [lc.CycleStatus(int(s)) for s in c.status]
+    assert status[0] == status[2] == lc.CycleStatus.FOUND and status[1] != lc.CycleStatus.FOUND
+    assert np.all(np.isnan(np.asarray(c.multipliers[1])))
+    for lane, a in ((0, -1.0), (2, -0.5)):  # multipliers 1, exp(-4 pi) (radial), exp(2 pi a) (z)
+        got = np.sort(np.abs(np.asarray(c.multipliers[lane])))
+        np.testing.assert_allclose(got, np.sort([1.0, math.exp(-4 * math.pi), math.exp(2 * math.pi * a)]), atol=2e-4)
