@@ -19,7 +19,9 @@ one, with the shipped searched gains, or the nominal ones with ``--gains nominal
 A way is ``ENGINE SETTINGS``, the engine ``mjx`` or ``c`` and the settings ``shipped``,
 ``defaults`` or one of :data:`cpgjax.biped.model.DEFAULT_PARTS` (``solver``, ``cones``,
 ``contacts``): the shipped model with that one of MuJoCo's defaults restored, to find which part
-of the cheap settings moves the outcome (``--ways "c shipped,c solver,c cones,c contacts,c defaults"``).
+of the cheap settings moves the outcome (``--ways "c shipped,c solver,c cones,c contacts,c defaults"``),
+or ``newtonK``: the shipped model with ``K`` Newton iterations instead of 2 (the line search
+kept at 6), to find how many the shipped walkers need (``--ways "c defaults,c newton4,c newton8"``).
 
 For each pair it reports the disagreement in fall outcome (the share of scenarios that fell in
 one and not the other) with its Wilson 95 % interval and McNemar's exact test of the split
@@ -44,6 +46,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import os
+import re
 import sys
 import time
 
@@ -63,6 +66,7 @@ ENGINES = ("mjx", "c")
 SETTINGS = ("shipped", "defaults", *model.DEFAULT_PARTS)
 #: the MuJoCo defaults each setting restores
 PARTS = {"shipped": (), "defaults": model.DEFAULT_PARTS} | {part: (part,) for part in model.DEFAULT_PARTS}
+NEWTON = re.compile(r"newton([1-9][0-9]*)")  # the shipped model with K Newton iterations
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -81,7 +85,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument(
         "--ways",
         default=",".join(WAYS),
-        help=f"comma list of ENGINE SETTINGS, ENGINE in {ENGINES}, SETTINGS in {SETTINGS} (default: %(default)s)",
+        help=f"comma list of ENGINE SETTINGS, ENGINE in {ENGINES}, SETTINGS in {SETTINGS} or newtonK"
+        " (K Newton iterations) (default: %(default)s)",
     )
     p.add_argument(
         "--x64",
@@ -95,7 +100,10 @@ def parse_args(argv=None) -> argparse.Namespace:
 def outcomes(way: str, table: dict, args) -> dict:
     """Every scenario of ``table`` rolled out the ``way`` (module docstring), in batches."""
     engine, settings = way.split()
-    c_model = model.default_settings(parts=PARTS[settings])
+    newton = NEWTON.fullmatch(settings)
+    c_model = model.default_settings(parts=() if newton else PARTS[settings])
+    if newton:
+        c_model.opt.iterations = int(newton[1])
     mx = model.put_model(c_model)
     physics = model.c_physics(c_model) if engine == "c" else model.step
     estimator = feedback.estimator() if walker.entrains(args.controller) else None
@@ -156,10 +164,11 @@ def main(argv=None) -> int:
         args.controller = optimise.best_controller(args.family)
     ways = [w.strip() for w in args.ways.split(",")]
     valid = {f"{engine} {settings}" for engine in ENGINES for settings in SETTINGS}
-    unknown = [w for w in ways if w not in valid]
+    unknown = [w for w in ways if w not in valid and not re.fullmatch(rf"({'|'.join(ENGINES)}) {NEWTON.pattern}", w)]
     if unknown:
         raise SystemExit(
-            f"bench_biped_solver: unknown ways {unknown}; a way is ENGINE SETTINGS, of {ENGINES} and {SETTINGS}"
+            f"bench_biped_solver: unknown ways {unknown}; a way is ENGINE SETTINGS, of {ENGINES} and"
+            f" {SETTINGS} or newtonK"
         )
     env = environment(
         n=args.n,
