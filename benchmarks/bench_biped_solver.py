@@ -97,6 +97,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def _known(way: str) -> bool:
+    engine, _, settings = way.partition(" ")
+    return engine in ENGINES and (settings in SETTINGS or NEWTON.fullmatch(settings) is not None)
+
+
 def outcomes(way: str, table: dict, args) -> dict:
     """Every scenario of ``table`` rolled out the ``way`` (module docstring), in batches."""
     engine, settings = way.split()
@@ -163,8 +168,7 @@ def main(argv=None) -> int:
     if args.controller is None:
         args.controller = optimise.best_controller(args.family)
     ways = [w.strip() for w in args.ways.split(",")]
-    valid = {f"{engine} {settings}" for engine in ENGINES for settings in SETTINGS}
-    unknown = [w for w in ways if w not in valid and not re.fullmatch(rf"({'|'.join(ENGINES)}) {NEWTON.pattern}", w)]
+    unknown = [w for w in ways if not _known(w)]
     if unknown:
         raise SystemExit(
             f"bench_biped_solver: unknown ways {unknown}; a way is ENGINE SETTINGS, of {ENGINES} and"

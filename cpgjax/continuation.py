@@ -67,6 +67,7 @@ from .limit_cycle import (
     _advance,
     _check_system,
     _eigvals,
+    _finite_input,
     _flow,
     _is_network,
     _section_index,
@@ -943,10 +944,10 @@ def _fold_correct(system, w_pred, tangent, c, fs, qscale, border, tol, max_newto
 
 def _border(J, d: int):
     """The bordering vectors of :func:`_fold_equations`: the left and right singular vectors of the
-    smallest singular value of ``J``'s square part; NaN where ``J`` is not finite (which cuSolver
-    is not given, as in :func:`cpgjax.limit_cycle._eigvals`)."""
-    finite = jnp.all(jnp.isfinite(J))
-    U, _, Vt = jnp.linalg.svd(jnp.where(finite, J[:, :d], 0))
+    smallest singular value of ``J``'s square part; NaN where ``J`` is not finite
+    (:func:`cpgjax.limit_cycle._finite_input`)."""
+    finite, square = _finite_input(J[:, :d])
+    U, _, Vt = jnp.linalg.svd(square)
     return jnp.where(finite, U[:, -1], jnp.nan), jnp.where(finite, Vt[-1], jnp.nan)
 
 

@@ -199,12 +199,19 @@ class LimitCycle(eqx.Module):
         return self
 
 
+def _finite_input(m: Array) -> tuple[Array, Array]:
+    """Whether the matrix ``m`` is finite, and ``m`` with zeros in its place if not: what a linear
+    algebra call of a batch is given. On CUDA (JAX 0.11) cuSolver fails the whole batched call on
+    one NaN, so a single diverged lane would otherwise lose every lane's result; the caller sets
+    that lane's outputs to NaN."""
+    finite = jnp.all(jnp.isfinite(m))
+    return finite, jnp.where(finite, m, 0)
+
+
 def _eigvals(m: Array) -> Array:
     """Eigenvalues of one square matrix ``m`` (vmap it for a batch), complex, and NaN where ``m``
-    is not finite. Sizes 1 and 2 are closed forms (differentiable, every backend). Larger ones go
-    to ``jnp.linalg.eigvals`` with a non-finite matrix replaced by zeros first: on CUDA (JAX 0.11)
-    cuSolver's ``geev`` fails the whole batched call on one NaN, so a single diverged lane would
-    otherwise lose every lane's result."""
+    is not finite. Sizes 1 and 2 are closed forms (differentiable, every backend); larger ones go
+    to ``jnp.linalg.eigvals`` through :func:`_finite_input`."""
     cplx = jnp.result_type(m.dtype, jnp.complex64)
     if m.shape[-1] == 1:
         return m[0].astype(cplx)
@@ -213,8 +220,8 @@ def _eigvals(m: Array) -> Array:
         discriminant = half_trace**2 - (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0])
         root = jnp.sqrt(discriminant.astype(cplx))
         return jnp.stack([half_trace + root, half_trace - root])
-    finite = jnp.all(jnp.isfinite(m))
-    return jnp.where(finite, jnp.linalg.eigvals(jnp.where(finite, m, 0)), jnp.nan)
+    finite, m = _finite_input(m)
+    return jnp.where(finite, jnp.linalg.eigvals(m), jnp.nan)
 
 
 def _section_index(system, reference: int | None) -> int:
