@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cpgjax.biped import feedback, optimise
+from cpgjax.biped import feedback, model, optimise
 from cpgjax.biped import walker as W
 from cpgjax.biped.robustness import Randomisation, paired, wilson
 from cpgjax.cli import main
@@ -123,6 +123,7 @@ def test_search_job_resumes_its_generations_and_refuses_other_settings(tmp_path,
     assert again["table"] == whole["table"]
     row = whole["table"][0]
     assert (row["family"], row["controller"]) == ("hybrid", "open")
+    assert whole["settings"]["model"] == model.fingerprint()  # a search is refused after the biped changes
     held = whole["searches"]["hybrid-open"]["held_out"]["final"]
     assert held["fall_rate_wilson95"] == wilson(round(held["fall_rate"] * held["scenarios"]), held["scenarios"])
     assert "search.png" in whole["figures"]
@@ -181,8 +182,6 @@ def test_the_searched_walker_carries_its_set():
 def test_every_shipped_set_walks_unpushed():
     """The shipped sets still walk under this code: each family's five controllers on the nominal
     body, 10 s without a push, in one batch of 15."""
-    from cpgjax.biped import model
-
     names = [(f, c) for f in optimise.FAMILIES for c in W.CONTROLLERS]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *[optimise.searched_walker(f, c) for f, c in names])
     steps = round(10.0 / float(model.load_model().opt.timestep))

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from cpgjax.biped import feedback, optimise, robustness, walker
+from cpgjax.biped import feedback, model, optimise, robustness, walker
 from cpgjax.biped.robustness import Randomisation
 from cpgjax.cli import main
 from cpgjax.jobs import robustness as robustness_job
@@ -143,11 +143,14 @@ def test_robustness_study_resumes_on_eight_devices_and_refuses_other_settings(tm
         robustness_job.compare(out, other_seed)
 
 
-def test_an_entraining_study_refuses_to_resume_after_the_estimator_is_retrained(tmp_path, monkeypatch):
+def test_an_entraining_study_refuses_to_resume_after_its_estimator_or_biped_model_changed(tmp_path, monkeypatch):
     out = tmp_path / "study"
     settings = {"n": 1, "duration_s": 0.5, "controller": "entrain", "randomisation": Randomisation(after_s=0.3)}
     first = robustness_job.run(out, progress=False, **settings)
-    assert first["settings"]["estimator"] == feedback.fingerprint()
-    monkeypatch.setattr(feedback, "fingerprint", lambda: "retrained")
-    with pytest.raises(ValueError, match="estimator: '[0-9a-f]{64}' there, 'retrained' now"):
-        robustness_job.run(out, progress=False, **settings)
+    for name, source in (("estimator", feedback), ("model", model)):  # retrained; its solver or body edited
+        assert first["settings"][name] == source.fingerprint()
+        with monkeypatch.context() as patch:
+            patch.setattr(source, "fingerprint", lambda: "changed")
+            with pytest.raises(ValueError, match=f"{name}: '[0-9a-f]{{64}}' there, 'changed' now"):
+                robustness_job.run(out, progress=False, **settings)
+    assert robustness_job.run(out, progress=False, **settings)["computed_rollouts_this_run"] == 0

@@ -8,31 +8,33 @@ hip (thigh flexion relative to the trunk), knee (flexion) and ankle (dorsiflexio
 Only the heel and toe spheres of the feet collide, with the floor; a touch sensor per foot reads
 the normal load (N).
 
-Settings chosen for MJX speed (``benchmarks/bench_biped.py --ablation`` measures them; on one
-H100 at a batch of 32768 the bare step runs 1.27e7 steps/s):
+Settings chosen for MJX speed (``benchmarks/bench_biped.py --ablation`` measures them), each
+checked for whether it changes who falls (``benchmarks/bench_biped_solver.py``, against MuJoCo's
+defaults, :func:`default_settings`, in C MuJoCo, :func:`c_physics`):
 
 * 4 sphere-plane contacts (heel and toe of each foot), selected by contype/conaffinity rather than
   meshes or capsule feet: sphere-plane is MJX's cheapest collision and one contact per geom
   (a capsule against the plane gives two); letting every capsule touch the floor (14 contact
-  slots) runs at 0.67x;
+  slots) runs at 0.67x and changes no outcome beyond the sampling error;
 * pyramidal friction cones, condim 3 (planar walking needs no torsional or rolling friction);
   elliptic cones run at 0.83x;
-* the Newton solver with 2 iterations and 6 line-search iterations: with 4 contacts and 6 joint
-  limits it converges in one or two, and MJX runs every lane until the slowest converges;
-  MuJoCo's defaults (100 / 50) run at 0.41x (CG at 2 / 6 would run at 1.31x, but the gains
-  were searched with Newton);
+* the Newton solver with 3 iterations and 6 line-search iterations. MJX runs every lane of a
+  batch until the slowest has converged or the iterations run out, so each iteration costs the
+  whole batch. 2 iterations ran 1.2x faster but changed the closed loop's falls beyond the
+  sampling error on 1024 scenarios; at 3 they agree with MuJoCo's defaults (100 / 50
+  iterations, elliptic cones, every geom colliding: 2 and 1 of the 1024 fell with one only);
 * a 5 ms timestep (200 Hz, a real biped's control rate), semi-implicit Euler; joint armature
   0.02 kg m^2 keeps the explicit PD torques of the light feet stable at that step.
 
-``benchmarks/bench_biped_solver.py`` checks these settings against MuJoCo's defaults
-(:func:`default_settings`) in C MuJoCo (:func:`c_physics`): with the shipped searched sets they
-do not change who falls beyond the sampling error; the nominal set falls more at them.
+The shipped parameter sets were searched at 2 iterations (``searched.json``); the fall rates the
+documentation reports are measured at the shipped settings.
 """
 
 from __future__ import annotations
 
 import copy
 import functools
+import hashlib
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -54,6 +56,7 @@ __all__ = [
     "DEFAULT_PARTS",
     "default_settings",
     "load_model",
+    "fingerprint",
     "forward",
     "kinematics",
     "make_data",
@@ -101,6 +104,13 @@ step = _broadcasting(mjx.step)
 def load_model() -> mujoco.MjModel:
     """The biped as a C MuJoCo model (``biped.xml``)."""
     return mujoco.MjModel.from_xml_path(str(MODEL_XML))
+
+
+def fingerprint() -> str:
+    """``biped.xml``'s SHA-256 (hex): the body and the solver settings every rollout runs with.
+    The robustness and search jobs record it, so that a rerun after the model or its solver changed
+    is refused rather than mixed with results of the old one."""
+    return hashlib.sha256(MODEL_XML.read_bytes()).hexdigest()
 
 
 def put_model(model: mujoco.MjModel | None = None) -> mjx.Model:

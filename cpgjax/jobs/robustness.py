@@ -16,8 +16,8 @@ three. Every finished batch is appended to ``DIR/results.csv``
 (one row per rollout: its scenario and its :class:`~cpgjax.biped.walker.Outcome`) and flushed, so
 an interrupted study keeps what it finished; run again with the same settings, it redraws the
 same scenarios and does only the rows missing from the file. ``DIR/config.json`` records the
-settings (the parameter sets, and where the controller entrains, the phase estimator's
-fingerprint); a run with other settings into the same folder is refused, naming what differs.
+settings (the parameter sets, the biped model's fingerprint, and where the controller entrains,
+the phase estimator's); a run with other settings into the same folder is refused, naming what differs.
 
 ``DIR/summary.json`` holds ``n`` (scenarios per oscillator), ``rollouts``, ``fall_rate`` (all
 rollouts), ``fall_rate_by_oscillator``, per oscillator its fall rate with a Wilson 95 % interval,
@@ -82,6 +82,7 @@ def _config(n, seed, duration_s, controller, gains, randomisation) -> dict:
         else None,
         "oscillators": list(OSCILLATORS),
         "basis": optimise.BASIS,
+        "model": model.fingerprint(),
         "estimator": feedback.fingerprint() if walker.entrains(controller) else None,
         "randomisation": dataclasses.asdict(randomisation),
     }

@@ -8,8 +8,8 @@ score, walked fraction, the population's median speed and step length, the mean 
 candidate) and ``state.npz`` (the CMA-ES state after them). Both are rewritten (atomically) after
 every generation, so an interrupted search keeps its finished generations; run again with the same
 settings, it goes on from there, also to more generations than before (``DIR/config.json``
-records the settings but the number of generations, and where a controller entrains, the phase
-estimator's fingerprint; other settings into the same folder are refused, naming what differs).
+records the settings but the number of generations, the biped model's fingerprint, and where a
+controller entrains, the phase estimator's; other settings into the same folder are refused, naming what differs).
 
 Then the initial mean (the nominal set) and the final mean are evaluated on the same
 ``held_out`` scenarios, from a seed stream no generation draws from: fall rate with its Wilson
@@ -33,7 +33,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh
 
-from ..biped import feedback, optimise, robustness
+from ..biped import feedback, model, optimise, robustness
 from ..biped import walker as W
 from ..errors import UsageError
 from ..plot.search import figures
@@ -250,6 +250,7 @@ def compute(
         "held_out": held_out,
         "seed": seed,
         "std_init": std_init,
+        "model": model.fingerprint(),
         "estimator": feedback.fingerprint() if any(W.entrains(c) for c in controllers) else None,
         "randomisation": dataclasses.asdict(r),
     }
