@@ -151,8 +151,9 @@ def timed_paths(mx, batch: walker.Walker, n_steps: int, repeats: int, breakdown:
 
 #: the model's MJX settings against the alternatives they were chosen over (``--ablation``)
 VARIANTS = {
-    "shipped (Newton 2 / 6 iterations, pyramidal, 4 sole spheres)": {},
-    "Newton 4 / 6 iterations (what the solver check needs)": {"iterations": 4},
+    "shipped (Newton 3 / 6 iterations, pyramidal, 4 sole spheres)": {},
+    "Newton 2 / 6 iterations (fails the solver check)": {"iterations": 2},
+    "Newton 4 / 6 iterations": {"iterations": 4},
     "MuJoCo's default iterations (100 / 50)": {"iterations": 100, "ls_iterations": 50},
     "elliptic cones": {"cone": mujoco.mjtCone.mjCONE_ELLIPTIC},
     "CG solver (2 / 6 iterations)": {"solver": mujoco.mjtSolver.mjSOL_CG},

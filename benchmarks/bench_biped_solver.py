@@ -7,7 +7,7 @@ walker (``--family``, default hybrid, under ``--controller``, default the family
 one, with the shipped searched gains, or the nominal ones with ``--gains nominal``: what
 ``cpgjax robustness`` runs) four ways:
 
-* **mjx shipped**: MJX with the shipped settings (Newton 2 / 6 iterations, pyramidal cones, the 4
+* **mjx shipped**: MJX with the shipped settings (Newton 3 / 6 iterations, pyramidal cones, the 4
   sole spheres colliding);
 * **mjx defaults**: MJX at MuJoCo's defaults (:func:`cpgjax.biped.model.default_settings`:
   Newton 100 / 50, elliptic cones, every leg geom colliding);
@@ -20,8 +20,8 @@ A way is ``ENGINE SETTINGS``, the engine ``mjx`` or ``c`` and the settings ``shi
 ``defaults`` or one of :data:`cpgjax.biped.model.DEFAULT_PARTS` (``solver``, ``cones``,
 ``contacts``): the shipped model with that one of MuJoCo's defaults restored, to find which part
 of the cheap settings moves the outcome (``--ways "c shipped,c solver,c cones,c contacts,c defaults"``),
-or ``newtonK``: the shipped model with ``K`` Newton iterations instead of 2 (the line search
-kept at 6), to find how many the shipped walkers need (``--ways "c defaults,c newton4,c newton8"``).
+or ``newtonK``: the shipped model with ``K`` Newton iterations (the line search kept at 6), to
+find how many the shipped walkers need (``--ways "c defaults,c newton2,c newton4,c newton8"``).
 
 For each pair it reports the disagreement in fall outcome (the share of scenarios that fell in
 one and not the other) with its Wilson 95 % interval and McNemar's exact test of the split

@@ -21,7 +21,7 @@
 -->
 <mujoco model="cpgjax planar biped">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.005" iterations="2" ls_iterations="6" solver="Newton" cone="pyramidal" integrator="Euler">
+  <option timestep="0.005" iterations="3" ls_iterations="6" solver="Newton" cone="pyramidal" integrator="Euler">
     <flag eulerdamp="disable"/>
   </option>
   <size nconmax="8"/>
