@@ -151,12 +151,12 @@ def timed_paths(mx, batch: walker.Walker, n_steps: int, repeats: int, breakdown:
 
 #: the model's MJX settings against the alternatives they were chosen over (``--ablation``)
 VARIANTS = {
-    "shipped (Newton 3 / 6 iterations, pyramidal, 4 sole spheres)": {},
+    "shipped (biped.xml: Newton, pyramidal, 4 sole spheres)": {},
     "Newton 2 / 6 iterations (fails the solver check)": {"iterations": 2},
     "Newton 4 / 6 iterations": {"iterations": 4},
     "MuJoCo's default iterations (100 / 50)": {"iterations": 100, "ls_iterations": 50},
     "elliptic cones": {"cone": mujoco.mjtCone.mjCONE_ELLIPTIC},
-    "CG solver (2 / 6 iterations)": {"solver": mujoco.mjtSolver.mjSOL_CG},
+    "CG solver (2 / 6 iterations)": {"solver": mujoco.mjtSolver.mjSOL_CG, "iterations": 2},
     "every capsule collides with the floor": {"capsules_collide": True},
 }
 
@@ -193,10 +193,15 @@ def time_ablation(batch: int, n_steps: int, repeats: int) -> list[dict]:
     """:func:`_time_bare` for each of :data:`VARIANTS`."""
     rows = []
     for name, change in VARIANTS.items():
-        t, contacts = _time_bare(ablation_model(change), batch, n_steps, repeats)
-        rows.append({"variant": name, "contacts": contacts, **t, "steps_per_s": batch * n_steps / t["warm_s"]})
-        rate, compile_s = fmt(rows[-1]["steps_per_s"]), t["compile_s"]
-        print(f"  {name}: {contacts} contact slots, {rate} steps/s (compile {compile_s:.3g} s)")
+        m = ablation_model(change)
+        t, contacts = _time_bare(m, batch, n_steps, repeats)
+        solver = {"iterations": int(m.opt.iterations), "ls_iterations": int(m.opt.ls_iterations)}
+        rate = batch * n_steps / t["warm_s"]
+        rows.append({"variant": name, "contacts": contacts, **solver, **t, "steps_per_s": rate})
+        print(
+            f"  {name}: {solver['iterations']} / {solver['ls_iterations']} solver iterations, {contacts} contact"
+            f" slots, {fmt(rate)} steps/s (compile {t['compile_s']:.3g} s)"
+        )
     return rows
 
 

@@ -7,8 +7,8 @@ walker (``--family``, default hybrid, under ``--controller``, default the family
 one, with the shipped searched gains, or the nominal ones with ``--gains nominal``: what
 ``cpgjax robustness`` runs) four ways:
 
-* **mjx shipped**: MJX with the shipped settings (Newton 3 / 6 iterations, pyramidal cones, the 4
-  sole spheres colliding);
+* **mjx shipped**: MJX with the shipped settings (``cpgjax/biped/biped.xml``, which
+  :mod:`cpgjax.biped.model` explains: Newton, pyramidal cones, the 4 sole spheres colliding);
 * **mjx defaults**: MJX at MuJoCo's defaults (:func:`cpgjax.biped.model.default_settings`:
   Newton 100 / 50, elliptic cones, every leg geom colliding);
 * **c defaults**: C MuJoCo (float64) at those defaults, the controller, CPG and feedback still run
@@ -97,18 +97,25 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def settings_model(settings: str):
+    """The C model a way's SETTINGS name (module docstring), or None where they name none."""
+    newton = NEWTON.fullmatch(settings)
+    if newton:
+        m = model.default_settings(parts=())
+        m.opt.iterations = int(newton[1])
+        return m
+    return model.default_settings(parts=PARTS[settings]) if settings in PARTS else None
+
+
 def _known(way: str) -> bool:
     engine, _, settings = way.partition(" ")
-    return engine in ENGINES and (settings in SETTINGS or NEWTON.fullmatch(settings) is not None)
+    return engine in ENGINES and settings_model(settings) is not None
 
 
 def outcomes(way: str, table: dict, args) -> dict:
     """Every scenario of ``table`` rolled out the ``way`` (module docstring), in batches."""
     engine, settings = way.split()
-    newton = NEWTON.fullmatch(settings)
-    c_model = model.default_settings(parts=() if newton else PARTS[settings])
-    if newton:
-        c_model.opt.iterations = int(newton[1])
+    c_model = settings_model(settings)
     mx = model.put_model(c_model)
     physics = model.c_physics(c_model) if engine == "c" else model.step
     estimator = feedback.estimator() if walker.entrains(args.controller) else None
