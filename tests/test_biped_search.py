@@ -135,6 +135,17 @@ def test_search_job_resumes_its_generations_and_refuses_other_settings(tmp_path,
     assert one["held_out"]["fall_rate"] == held["fall_rate"] and shipped["settings"] == whole["settings"]
     with pytest.raises(Exception, match="population: 8 there, 10 now"):
         search_job.run(resumed, generations=2, **dict(settings, population=10))
+    # another controller into the same folder (as a process beside the first would): its own search;
+    # then a run over both computes nothing and reuses both held-out evaluations
+    side = search_job.run(fresh, generations=2, **dict(settings, controllers="reset"))
+    assert side["searches"]["hybrid-reset"]["computed_generations_this_run"] == 2
+    both = search_job.run(fresh, generations=2, **dict(settings, controllers="open,reset"))
+    assert both["table"] == whole["table"] + side["table"]
+    for name, before in (("hybrid-open", whole), ("hybrid-reset", side)):
+        run = both["searches"][name]
+        assert run["computed_generations_this_run"] == 0
+        assert run["held_out_s"] == before["searches"][name]["held_out_s"]
+    assert set(json.loads((fresh / "searched.json").read_text())["sets"]["hybrid"]) == {"open", "reset"}
 
 
 def test_the_shipped_searched_sets_cover_every_family_and_controller_inside_their_boxes():

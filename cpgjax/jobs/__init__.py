@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import platform
 import tempfile
 import time
@@ -92,8 +93,10 @@ def check_config(out: str | Path, config: dict, job: str) -> None:
         if differs:
             detail = ", ".join(f"{k}: {saved.get(k)!r} there, {now.get(k)!r} now" for k in differs)
             raise UsageError(f"{job}: {out} holds a run with other settings ({detail}); use another --out")
-    else:
-        path.write_text(json.dumps(now, indent=2, allow_nan=False) + "\n")
+    else:  # atomically: processes started side by side into one folder read a whole file or none
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(now, indent=2, allow_nan=False) + "\n")
+        os.replace(tmp, path)
 
 
 def mesh_from_args(args):

@@ -7,18 +7,24 @@ of ``population`` candidates times ``scenarios`` randomised push scenarios, into
 score, walked fraction, the population's median speed and step length, the mean and best
 candidate) and ``state.npz`` (the CMA-ES state after them). Both are rewritten (atomically) after
 every generation, so an interrupted search keeps its finished generations; run again with the same
-settings, it goes on from there, also to more generations than before (``DIR/config.json``
-records the settings but the number of generations, the biped model's fingerprint, and where a
-controller entrains, the phase estimator's; other settings into the same folder are refused, naming what differs).
+settings, it goes on from there, also to more generations than before. ``DIR/config.json``
+records the settings that every search in the folder shares: all but the families, the
+controllers and the number of generations, with the biped model's fingerprint and the phase
+estimator's (which the entraining controllers read). Other settings into the same folder are
+refused, naming what differs; other families or controllers are not, so one folder can hold
+searches run one at a time or side by side (one process per family and controller, each on its
+own core), and a run over all of them then only assembles what they computed.
 
 Then the initial mean (the nominal set) and the final mean are evaluated on the same
 ``held_out`` scenarios, from a seed stream no generation draws from: fall rate with its Wilson
 95 % interval, overall and for pushes up to 100 N, mean score, median speed and step length
-(reported, never scored). ``DIR/summary.json`` has one entry per search and ``table``: family,
-controller, held-out fall rates of the initial and the final mean. ``DIR/searched.json`` holds
-the final means with their held-out figures, their convergence curves and the settings, in the
-form the package ships (:func:`cpgjax.biped.optimise.searched`): copied to
-``cpgjax/biped/searched.json``, a run's sets become the walk and robustness jobs' defaults.
+(reported, never scored). The evaluation is kept in ``held_out.json`` beside the search's
+history and reused while the search has the same generations and final mean. ``DIR/summary.json``
+has one entry per search and ``table``: family, controller, held-out fall rates of the initial and
+the final mean. ``DIR/searched.json`` holds the final means with their held-out figures, their
+convergence curves and the settings, in the form the package ships
+(:func:`cpgjax.biped.optimise.searched`): copied to ``cpgjax/biped/searched.json``, a run's sets
+become the walk and robustness jobs' defaults.
 """
 
 from __future__ import annotations
@@ -177,17 +183,28 @@ def search_one(
             )
     search_s = time.perf_counter() - t0
     final = cma.current_mean()
-    table = optimise.held_out(held_out, randomisation, seed)
-    t1 = time.perf_counter()
-    evaluation = evaluate_held_out(
-        base,
-        {"initial": start, "final": final},
-        table,
-        horizon_s=horizon_s,
-        randomisation=randomisation,
-        chunk=population * scenarios // 2,
-        mesh=mesh,
-    )
+    held_path = out / "held_out.json"
+    kept = json.loads(held_path.read_text()) if held_path.exists() else None
+    if kept and kept["generations"] == len(history) and kept["evaluation"]["final"]["parameters"] == final:
+        evaluation, held_out_s = kept["evaluation"], kept["held_out_s"]
+    else:
+        table = optimise.held_out(held_out, randomisation, seed)
+        t1 = time.perf_counter()
+        evaluation = evaluate_held_out(
+            base,
+            {"initial": start, "final": final},
+            table,
+            horizon_s=horizon_s,
+            randomisation=randomisation,
+            chunk=population * scenarios // 2,
+            mesh=mesh,
+        )
+        held_out_s = time.perf_counter() - t1
+        evaluation = json.loads(json.dumps(strict(evaluation)))  # as a resumed run reads it back
+        text = json.dumps(
+            {"generations": len(history), "held_out_s": held_out_s, "evaluation": evaluation}, allow_nan=False
+        ).encode()
+        _atomic_write(held_path, lambda f: f.write(text))
     return {
         "family": family,
         "controller": controller,
@@ -196,7 +213,7 @@ def search_one(
         "final_mean": final,
         "computed_generations_this_run": computed,
         "search_s": search_s,
-        "held_out_s": time.perf_counter() - t1,
+        "held_out_s": held_out_s,
         "history": history,
         "held_out": evaluation,
     }
@@ -241,9 +258,7 @@ def compute(
         raise UsageError(f"search: std_init={std_init} must be in (0, 1] (a share of each parameter's range)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    settings = {  # not the number of generations: a search can be extended
-        "families": families,
-        "controllers": controllers,
+    shared = {  # every search of the folder: not the families, controllers or generations
         "population": population,
         "scenarios": scenarios,
         "horizon_s": horizon_s,
@@ -251,11 +266,11 @@ def compute(
         "seed": seed,
         "std_init": std_init,
         "model": model.fingerprint(),
-        "estimator": feedback.fingerprint() if any(W.entrains(c) for c in controllers) else None,
+        "estimator": feedback.fingerprint(),
         "randomisation": dataclasses.asdict(r),
     }
-    check_config(out, settings, "search")
-    settings["generations"] = generations
+    check_config(out, shared, "search")
+    settings = {"families": families, "controllers": controllers, **shared, "generations": generations}
     runs = {}
     for family in families:
         for controller in controllers:
