@@ -214,22 +214,29 @@ def knee_family(knee: np.ndarray, hip_phase: float = 0.0, grid: int = 180) -> di
     m = knee.size
     wt = 2 * np.pi * np.arange(m) / m + hip_phase  # hip-aligned phase of each sample
 
-    def solve(phi):
-        arg = np.mod(wt - phi, 2 * np.pi)
+    def solve(phis):  # every switch phase of ``phis`` at once: the RMS, coefficients and curves
+        arg = np.mod(wt - phis[:, None], 2 * np.pi)
         first = (arg > 0) & (arg <= np.pi)
         c = np.cos(2 * arg)
         # unknowns (o_1, a_1, a_2): half 1 = o_1 + a_1 c, half 2 = o_1 + a_1 + a_2 (c - 1)
-        basis = np.stack([np.ones(m), np.where(first, c, 1.0), np.where(first, 0.0, c - 1.0)], -1)
-        coef, *_ = np.linalg.lstsq(basis, knee, rcond=None)
-        curve = basis @ coef
-        return float(np.sqrt(np.mean((curve - knee) ** 2))), coef, curve
+        basis = np.stack([np.ones_like(c), np.where(first, c, 1.0), np.where(first, 0.0, c - 1.0)], -1)
+        coef = np.linalg.pinv(basis) @ knee  # the minimum-norm least-squares solution, as lstsq's
+        curves = (basis @ coef[..., None])[..., 0]
+        return np.sqrt(np.mean((curves - knee) ** 2, -1)), coef, curves
 
     phis = np.linspace(0, np.pi, grid, endpoint=False)  # phi and phi + pi give the same family
-    best = phis[int(np.argmin([solve(p)[0] for p in phis]))]
+    best = phis[int(np.argmin(solve(phis)[0]))]
     fine = best + np.linspace(-np.pi / grid, np.pi / grid, 21)
-    phi = float(fine[int(np.argmin([solve(p)[0] for p in fine]))])
-    rms, (o1, a1, a2), curve = solve(phi)
-    return {"phi": phi, "amplitude": (a1, a2), "offset": (o1, o1 + a1 - a2), "curve": curve, "rms": rms}
+    rms, coef, curves = solve(fine)
+    i = int(np.argmin(rms))
+    o1, a1, a2 = (float(x) for x in coef[i])
+    return {
+        "phi": float(fine[i]),
+        "amplitude": (a1, a2),
+        "offset": (o1, o1 + a1 - a2),
+        "curve": curves[i],
+        "rms": float(rms[i]),
+    }
 
 
 def model_class_bound(target, joints: Sequence[str] = ("hip", "knee"), samples: int = 128) -> dict[str, float]:
