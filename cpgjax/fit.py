@@ -51,7 +51,7 @@ from .design import DesignSpec, design
 from .limit_cycle import _states, find_limit_cycle
 from .network import HybridNetwork, SwitchedNetwork
 from .presets import PAPER_NAMES, TABLE_1, paper_cpg_spec
-from .sharding import map_batch
+from .sharding import map_batch, stack
 from .simulate import network_step
 
 __all__ = [
@@ -520,22 +520,24 @@ def _loss(u: dict, template, problem: _Problem, config: FitConfig) -> Array:
 
 
 def _problem(model: FitModel, target_curves: np.ndarray, state_scale: np.ndarray) -> _Problem:
+    """One lane's constants, in numpy: :func:`cpgjax.sharding.stack` moves a batch of them to the
+    device at once."""
     nets = _networks(model.network)
     scale, mask = {}, {}
     for h, part in enumerate(nets):
         for key in _COUPLINGS:
             c = np.asarray(getattr(part, key))
-            scale[f"{key}{h}"] = jnp.asarray(np.where(c != 0, np.abs(c), 1.0))
-            mask[f"{key}{h}"] = jnp.asarray((c != 0).astype(float))
+            scale[f"{key}{h}"] = np.where(c != 0, np.abs(c), 1.0)
+            mask[f"{key}{h}"] = (c != 0).astype(float)
     j = len(model.joints)
     return _Problem(
-        target=jnp.asarray(target_curves),
-        weights=jnp.full((j,), 1.0 / j),
-        period=jnp.asarray(model.period),
-        state_scale=jnp.asarray(state_scale, dtype=float),
+        target=np.asarray(target_curves),
+        weights=np.full((j,), 1.0 / j),
+        period=np.asarray(model.period),
+        state_scale=np.asarray(state_scale, dtype=float),
         coupling_scale=scale,
         coupling_mask=mask,
-        readout=jnp.asarray(model.readout),
+        readout=np.asarray(model.readout),
     )
 
 
@@ -703,10 +705,6 @@ def _cycle_errors(cycle, problems: _Problem) -> tuple[np.ndarray, np.ndarray]:
     return np.sqrt(np.asarray(mse)), np.asarray(aligned)
 
 
-def _stack(trees):
-    return jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *trees)
-
-
 def fit(
     models: FitModel | Sequence[FitModel],
     targets,
@@ -736,7 +734,7 @@ def fit(
         if m.joints != joints or jax.tree.structure(m.network) != structure:
             raise ValueError(f"fit: models of one batch need one structure; {m.name!r} for {m.joints} differs")
     names = tuple(t.name for t in targets) if names is None else tuple(names)
-    template = _stack([m.network for m in models])
+    template = stack([m.network for m in models])
     y0 = jnp.asarray(np.stack([m.y0 for m in models]))
     periods = jnp.asarray([m.period for m in models])
     # the loss is taken after transients: start from the design's own limit cycle
@@ -744,12 +742,8 @@ def fit(
     found = np.isfinite(np.asarray(start.period))
     fallback = np.abs(np.asarray(y0)) + 1.0
     scale = np.where(found[:, None, None], np.asarray(start.scale), fallback)
-    problems = _stack(
-        [
-            _problem(m, _curves(t, joints, config.samples), scale[i])
-            for i, (m, t) in enumerate(zip(models, targets, strict=True))
-        ]
-    )
+    curves = [_curves(t, joints, config.samples) for t in targets]
+    problems = stack([_problem(m, c, scale[i]) for i, (m, c) in enumerate(zip(models, curves, strict=True))])
     design_rms, design_cycles = _cycle_errors(start, problems)
     y_start = jnp.where(found[:, None, None], start.state, y0)
     u = jax.vmap(_encode)(template, y_start, jnp.where(found, start.period, periods), problems)
@@ -765,7 +759,7 @@ def fit(
         history, plateau, iterations, rms, design_rms, cycle_period, target_period, multiplier, config
     )
     harmonics = models[0].harmonics or (config.samples // 2,) * len(joints)
-    fourier = np.stack([fourier_rms(_curves(t, joints, config.samples), harmonics) for t in targets])
+    fourier = np.stack([fourier_rms(c, harmonics) for c in curves])
     return FitResult(
         names=names,
         joints=joints,

@@ -34,6 +34,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike
 
 from . import fit as F
+from .sharding import stack
 
 __all__ = [
     "SpeedFit",
@@ -246,7 +247,7 @@ def _starts(cycles: Sequence, joints, model: str, config: F.FitConfig) -> list[d
     if not kept:
         return [None] * len(cycles)
     start = F._cycles(
-        F._stack([d.network for d in kept]),
+        stack([d.network for d in kept]),
         jnp.asarray(np.stack([d.y0 for d in kept])),
         jnp.asarray([d.period for d in kept]),
         config,
@@ -315,7 +316,7 @@ def _lane(subject, cycles, speeds, starts, trained, joints, degree, config):
         i if trained[i] else min(np.flatnonzero(trained), key=lambda k: abs(x[k] - x[i])) for i in range(len(cycles))
     ]
     lane = _Lane(
-        problems=F._stack([problems[s] for s in slot]),
+        problems=stack([problems[s] for s in slot]),
         x=jnp.asarray(x[slot], jnp.float32),
         period=jnp.asarray([F._target_period(cycles[s]) for s in slot], jnp.float32),
         weight=jnp.asarray(trained.astype(float), jnp.float32),
@@ -356,11 +357,11 @@ def _fit_lanes(requests, model: str, joints, degree: int, config, progress) -> l
             lanes.append((k, speeds, lane))
     results: list = [None] * len(requests)
     if lanes:
-        template = F._stack([lane["template"] for _, _, lane in lanes])
-        problems = F._stack([lane["lane"] for _, _, lane in lanes])
+        template = stack([lane["template"] for _, _, lane in lanes])
+        problems = stack([lane["lane"] for _, _, lane in lanes])
         u = _choose_start(
-            F._stack([lane["u"] for _, _, lane in lanes]),
-            F._stack([lane["constant"] for _, _, lane in lanes]),
+            stack([lane["u"] for _, _, lane in lanes]),
+            stack([lane["constant"] for _, _, lane in lanes]),
             template,
             problems,
             config,
@@ -449,8 +450,8 @@ def _score(models, lanes, requests, config):
             periods.append(period)
             problems.append(lane["problems"][s])
             where.append((k, s))
-    cycle = F._cycles(F._stack(nets), jnp.stack(y0s), jnp.stack(periods), config, None)
-    rms, aligned = F._cycle_errors(cycle, F._stack(problems))
+    cycle = F._cycles(stack(nets), jnp.stack(y0s), jnp.stack(periods), config, None)
+    rms, aligned = F._cycle_errors(cycle, stack(problems))
     cycle_period = np.asarray(cycle.period)
     multiplier = np.abs(np.asarray(cycle.leading_multiplier))
     out, i = [], 0

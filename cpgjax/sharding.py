@@ -31,10 +31,18 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-__all__ = ["BATCH", "agree", "batch_mesh", "initialize", "map_batch"]
+__all__ = ["BATCH", "agree", "batch_mesh", "initialize", "map_batch", "stack"]
 
 #: the name of the batch axis of :func:`batch_mesh`'s meshes
 BATCH = "batch"
+
+
+def stack(trees: Sequence):
+    """The lanes ``trees`` (pytrees of one structure, concrete arrays or numbers) as one batch: each
+    leaf stacked along a new leading axis. Stacked on the host, then moved to the device once per
+    leaf: ``jnp.stack`` of a thousand lanes compiles a thousand-operand concatenation (10 s on the
+    CPU for a fit's networks) and, on a GPU, moves every lane's leaves one by one."""
+    return jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x) for x in xs])), *trees)
 
 
 def batch_mesh(devices: int | Sequence[jax.Device] | None = None) -> Mesh:

@@ -16,11 +16,11 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cpgjax import limit_cycle as lc  # noqa: E402
-from cpgjax.jobs.recovery import _oscillator, _stack  # noqa: E402
-from cpgjax.sharding import batch_mesh  # noqa: E402
+from cpgjax.jobs.recovery import _oscillator  # noqa: E402
+from cpgjax.sharding import batch_mesh, stack  # noqa: E402
 
 mesh = batch_mesh()
-systems = _stack([_oscillator(d, d, 1.0) for d in (0.1, 0.2, 0.3, 0.5, 0.7)])
+systems = stack([_oscillator(d, d, 1.0) for d in (0.1, 0.2, 0.3, 0.5, 0.7)])
 start = jnp.broadcast_to(jnp.asarray([[20.0], [0.0]]), (5, 2, 1))
 cycles = lc.find_limit_cycle(systems, start, period=2 * np.pi, steps_per_period=64, mesh=mesh)
 one, net = (jax.tree.map(lambda x: x[1], t) for t in (cycles, systems))

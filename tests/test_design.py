@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 import cpgjax
 from cpgjax.design import DesignSpec, DesignStatus, SwitchedSpec, balance, design, paper_design, retune
 from cpgjax.presets import TABLE_1, TABLE_2
+from cpgjax.sharding import stack
 
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 KEYS = ("eps", "p", "delta", "q", "Omega", "offset", "c_velocity", "c_product")
@@ -479,10 +480,6 @@ def test_design_spec_rejects_negative_damping():
         DesignSpec(eps=[0.5, 0.5], delta=[0.5, 0.5], **{**base, "amplitude": [1.0, 1.0, 1.0]})
 
 
-def _stack(trees):
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-
-
 def _same_balance(a, b):
     np.testing.assert_array_equal(np.asarray(a.status), np.asarray(b.status))
     for key in ("p", "q", "Omega", "Omega_squared"):
@@ -495,10 +492,10 @@ def test_balance_jit_and_vmap_over_batch_of_specs():
     loop = [balance(s) for s in specs]
     for s, eager in zip(specs, loop, strict=True):
         _same_balance(jax.jit(balance)(s), eager)
-    batch = _stack(specs)
+    batch = stack(specs)
     assert batch.amplitude.shape == (len(cases), 3) and batch.omega.shape == (len(cases),)
     for batched in (jax.vmap(balance)(batch), jax.jit(jax.vmap(balance))(batch), balance(batch)):
-        _same_balance(batched, _stack(loop))
+        _same_balance(batched, stack(loop))
         assert np.asarray(batched.status).tolist() == [[int(c) for c in BAD_CASES[k][0]] for k in cases]
 
 

@@ -19,6 +19,7 @@ from scipy.integrate import solve_ivp
 import cpgjax
 from cpgjax import HybridNetwork, SwitchedNetwork, convert_units, vector_field
 from cpgjax.presets import TABLE_1, TABLE_2
+from cpgjax.sharding import stack
 
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 KEYS = ("eps", "p", "delta", "q", "Omega", "offset", "c_velocity", "c_product")
@@ -336,10 +337,6 @@ def test_switched_network_constructor_errors():
 # --- jit, vmap, grad --------------------------------------------------------------------------
 
 
-def _stack(nets):
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *nets)
-
-
 def test_vmap_and_jit_over_batch_of_networks():
     rng = np.random.default_rng(5)
     B, n = 4, 3
@@ -360,7 +357,7 @@ def test_vmap_switched_networks_select_per_lane():
     base = cpgjax.paper_cpg()
     B = 4
     scales = np.linspace(0.8, 1.2, B)
-    batch = _stack([jax.tree.map(lambda a, s=s: a * s, base) for s in scales])
+    batch = stack([jax.tree.map(lambda a, s=s: a * s, base) for s in scales])
     rng = np.random.default_rng(6)
     ys = np.stack([rng.uniform(-30, 30, (2, 3)) for _ in range(B)])
     ys[:, 1, HIP] = [-5.0, 5.0, -0.1, 0.0]  # lanes on both sides of the switch

@@ -18,8 +18,8 @@ import pytest
 from cpgjax import fit as F
 from cpgjax import limit_cycle as lc
 from cpgjax.cli import main
-from cpgjax.jobs.recovery import _oscillator, _stack
-from cpgjax.sharding import BATCH, batch_mesh, map_batch
+from cpgjax.jobs.recovery import _oscillator
+from cpgjax.sharding import BATCH, batch_mesh, map_batch, stack
 
 pytestmark = pytest.mark.multidevice
 
@@ -62,6 +62,18 @@ def test_map_batch_equals_the_unsharded_call_and_drops_the_padding(mesh, n):
     assert map_batch(lanewise, None, x, scale, in_axes=(0, None))["value"].shape == (n, 2)
 
 
+def test_stack_equals_jnp_stack_leaf_by_leaf():
+    lanes = [
+        {"a": jnp.full((2, 3), float(i), jnp.float32), "b": np.arange(3) + i, "c": 0.5 * i, "d": np.float32(i)}
+        for i in range(5)
+    ]
+    batch, reference = stack(lanes), jax.tree.map(lambda *xs: jnp.stack(xs), *lanes)
+    assert jax.tree.structure(batch) == jax.tree.structure(reference)
+    for got, want in zip(jax.tree.leaves(batch), jax.tree.leaves(reference), strict=True):
+        assert isinstance(got, jax.Array) and got.dtype == want.dtype and got.shape == want.shape
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
 def test_map_batch_and_batch_mesh_refuse_bad_input(mesh):
     with pytest.raises(ValueError, match=r"same leading axis; got shapes \[\(3,\), \(4,\)\]"):
         map_batch(lambda a, b: a + b[:3], mesh, jnp.zeros(3), jnp.zeros(4))
@@ -80,7 +92,7 @@ def test_map_batch_and_batch_mesh_refuse_bad_input(mesh):
 @pytest.fixture(scope="module")
 def oscillators():
     """Five hybrid oscillators of different damping, their limit cycles found one batch at a time."""
-    systems = _stack([_oscillator(d, d, 1.0) for d in (0.1, 0.2, 0.3, 0.5, 0.7)])
+    systems = stack([_oscillator(d, d, 1.0) for d in (0.1, 0.2, 0.3, 0.5, 0.7)])
     start = jnp.broadcast_to(jnp.asarray([[20.0], [0.0]]), (5, 2, 1))
     return systems, lambda mesh: lc.find_limit_cycle(systems, start, period=2 * np.pi, steps_per_period=64, mesh=mesh)
 

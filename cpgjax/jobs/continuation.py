@@ -50,6 +50,7 @@ from ..limit_cycle import find_limit_cycle
 from ..network import HybridNetwork
 from ..plot.continuation import figures
 from ..presets import TABLE_2, paper_cpg, paper_initial_state
+from ..sharding import stack
 from . import machine_info, mesh_from_args, run_job
 
 __all__ = ["Study", "compute", "harmonic_balance_amplitudes", "run"]
@@ -103,10 +104,6 @@ def _predicted_half_range(system, omega, guess_negative, guess_positive) -> np.n
 def _network(kind: str):
     cpg = paper_cpg()
     return {"switched": cpg, "negative": cpg.negative, "positive": cpg.positive}[kind]
-
-
-def _stack(trees):
-    return jax.tree.map(lambda *x: jnp.stack(x), *trees)
 
 
 def _take(tree, i):
@@ -213,8 +210,8 @@ def compute(
         "leading_multiplier": float(cycle.leading_multiplier),
         "find_s": time.perf_counter() - t0,
     }
-    pair = _stack([system, system])
-    cycles = _stack([cycle, cycle])
+    pair = stack([system, system])
+    cycles = stack([cycle, cycle])
     t1 = time.perf_counter()
     branch = continue_cycle(
         pair, cycles, param, bounds=(lo, hi), direction=[1, -1], max_points=points, reference=HIP, mesh=mesh
@@ -314,7 +311,7 @@ def _tongue(system, cycle, param, prange, second, second_range, p0, points, rows
     t0 = time.perf_counter()
     qs = np.linspace(c, d, rows)
     nets = [_set_value(system, second, q) for q in qs]
-    batch = _stack(nets)
+    batch = stack(nets)
     y0 = jnp.broadcast_to(paper_initial_state(), (rows, 2, system.n))
     cycles = find_limit_cycle(batch, y0, dtype="float64", steps_per_period=STEPS, reference=HIP, throw=False)
     ok = np.asarray(cycles.status) == 0
@@ -349,7 +346,7 @@ def _tongue(system, cycle, param, prange, second, second_range, p0, points, rows
     gp = np.linspace(*prange, grid)
     gq = np.linspace(c, d, grid)
     nets = [_set_value(_set_value(system, second, q), param, p) for q in gq for p in gp]
-    grid_batch = _stack(nets)
+    grid_batch = stack(nets)
     start = jnp.broadcast_to(paper_initial_state(), (grid * grid, 2, system.n))
     rho = rotation_number(
         grid_batch,

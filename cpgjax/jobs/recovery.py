@@ -35,6 +35,7 @@ from ..limit_cycle import LimitCycle, asymptotic_phase, find_limit_cycle, pertur
 from ..network import HybridNetwork
 from ..plot.recovery import figures
 from ..presets import BASES, OSCILLATORS, PAPER_NAMES, dampings, paper_cpg, paper_initial_state
+from ..sharding import stack
 from ..simulate import simulate
 from . import machine_info, mesh_from_args, run_job
 
@@ -52,10 +53,6 @@ def _oscillator(eps: float, delta: float, omega: float) -> HybridNetwork:
         amplitude=[AMPLITUDE_DEG], offset=[0.0], eps=[eps], delta=[delta], ratio=(1,), omega=omega, names=("x",)
     )
     return design(spec)
-
-
-def _stack(trees):
-    return jax.tree.map(lambda *x: jnp.stack(x), *trees)
 
 
 def _take(tree, i):
@@ -158,7 +155,7 @@ def compute(
     labels = [("hybrid", None, d) for d in damping]
     labels += [(k, b, d) for k in ("vdp", "rayleigh") for b in BASES for d in damping]
     nets = [_oscillator(*dampings(k, b or "same_eps", d, d), omega) for k, b, d in labels]
-    systems = _stack(nets)
+    systems = stack(nets)
     start = jnp.broadcast_to(jnp.array([[0.8 * AMPLITUDE_DEG], [0.0]]), (len(nets), 2, 1))
     cycles = find_limit_cycle(systems, start, period=T, steps_per_period=STEPS, throw=True, mesh=mesh)
     times, shifts = _ensemble(systems, cycles, key, ensemble, periods, tol, mesh=mesh)
@@ -212,10 +209,10 @@ def compute(
     # --- the paper's CPG and its van der Pol and Rayleigh counterparts (joint angles perturbed)
     cpg_labels = [("hybrid", None)] + [(k, b) for k in ("vdp", "rayleigh") for b in BASES]
     cpg_nets = [paper_cpg(omega, kind, basis or "same_eps") for kind, basis in cpg_labels]
-    cpg_cycles = _stack(  # one at a time: one compile serves all five (same shapes)
+    cpg_cycles = stack(  # one at a time: one compile serves all five (same shapes)
         [find_limit_cycle(net, paper_initial_state(), period=T, steps_per_period=STEPS, throw=True) for net in cpg_nets]
     )
-    cpg_systems = _stack(cpg_nets)
+    cpg_systems = stack(cpg_nets)
     angles = np.arange(3)
     cpg_t, cpg_s = _ensemble(cpg_systems, cpg_cycles, key, ensemble, periods, tol, components=angles, mesh=mesh)
     cpg_mult = np.asarray(cpg_cycles.leading_multiplier)
