@@ -68,6 +68,24 @@ def strict(value, path: str = "", found: dict | None = None):
     return value
 
 
+def atomic_write(path: str | Path, write: Callable) -> None:
+    """``write(f)`` into a binary file beside ``path``, synced, then moved onto ``path``: a reader
+    (or a process writing the same folder side by side, whose temporary file is its own) finds
+    the whole old file or the whole new one, never a part."""
+    path = Path(path)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    with tmp.open("wb") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _write_json(path: Path, value) -> None:
+    text = (json.dumps(value, indent=2, allow_nan=False) + "\n").encode()
+    atomic_write(path, lambda f: f.write(text))
+
+
 def write_summary(out: str | Path, summary: dict) -> dict:
     """Write ``out/summary.json`` as strict JSON (RFC 8259: no NaN or Infinity) and return what was
     written. A non-finite value becomes ``null``, and ``non_finite`` says which and what they were
@@ -77,7 +95,7 @@ def write_summary(out: str | Path, summary: dict) -> dict:
     clean = strict(summary, "", found)
     if found:
         clean["non_finite"] = found
-    (Path(out) / "summary.json").write_text(json.dumps(clean, indent=2, allow_nan=False) + "\n")
+    _write_json(Path(out) / "summary.json", clean)
     return clean
 
 
@@ -93,10 +111,8 @@ def check_config(out: str | Path, config: dict, job: str) -> None:
         if differs:
             detail = ", ".join(f"{k}: {saved.get(k)!r} there, {now.get(k)!r} now" for k in differs)
             raise UsageError(f"{job}: {out} holds a run with other settings ({detail}); use another --out")
-    else:  # atomically: processes started side by side into one folder read a whole file or none
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(now, indent=2, allow_nan=False) + "\n")
-        os.replace(tmp, path)
+    else:
+        _write_json(path, now)
 
 
 def mesh_from_args(args):

@@ -48,7 +48,7 @@ from ..gait import (
 )
 from ..plot.fit import figures as fit_figures
 from ..sharding import agree
-from . import check_config, machine_info, mesh_from_args, write_summary
+from . import atomic_write, check_config, machine_info, mesh_from_args, write_summary
 
 FORMATS = ("winter", "fukuchi", "csv", "c3d")
 RESULTS = "results.csv"
@@ -208,9 +208,7 @@ def _save_npz(path: Path, result: F.FitResult, flat: dict[str, np.ndarray]) -> N
         joints=np.asarray(result.joints),
         harmonics=np.asarray(result.harmonics),
     )
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
 def _progress(label: str, enabled: bool):
@@ -718,9 +716,7 @@ def _save_modulated(path: Path, result: MOD.SpeedFit) -> None:
     if model is not None:
         arrays |= {f"coef.{k}": np.asarray(v) for k, v in model.coefficients.items()}
         arrays |= {"y0": np.asarray(model.y0), "center": np.asarray(model.center), "half_range": model.half_range}
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
 def across_speed(

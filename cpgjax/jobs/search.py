@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from pathlib import Path
 
@@ -43,7 +42,7 @@ from ..biped import feedback, model, optimise, robustness
 from ..biped import walker as W
 from ..errors import UsageError
 from ..plot.search import figures
-from . import check_config, machine_info, mesh_from_args, run_job, strict
+from . import atomic_write, check_config, machine_info, mesh_from_args, run_job, strict
 
 #: the columns of each generation that searched.json keeps: the search's convergence curve
 CONVERGENCE = ("generation", "best_score", "mean_score", "walked_fraction")
@@ -58,18 +57,9 @@ class Searches:
     summary: dict
 
 
-def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _save_state(path: Path, cma: optimise.CMA, done: int) -> None:
     leaves = [np.asarray(x) for x in jax.tree.leaves(cma.state)]
-    _atomic_write(path, lambda f: np.savez(f, *leaves, done=done))
+    atomic_write(path, lambda f: np.savez(f, *leaves, done=done))
 
 
 def _load_state(path: Path, cma: optimise.CMA) -> int:
@@ -172,7 +162,7 @@ def search_one(
         row["wall_s"] = time.perf_counter() - t0
         history.append(row)
         text = json.dumps(history, indent=1).encode()
-        _atomic_write(history_path, lambda f, text=text: f.write(text))
+        atomic_write(history_path, lambda f, text=text: f.write(text))
         _save_state(state_path, cma, generation + 1)
         computed += 1
         if progress:
@@ -199,12 +189,11 @@ def search_one(
             chunk=population * scenarios // 2,
             mesh=mesh,
         )
-        held_out_s = time.perf_counter() - t1
-        evaluation = json.loads(json.dumps(strict(evaluation)))  # as a resumed run reads it back
-        text = json.dumps(
-            {"generations": len(history), "held_out_s": held_out_s, "evaluation": evaluation}, allow_nan=False
-        ).encode()
-        _atomic_write(held_path, lambda f: f.write(text))
+        kept = {"generations": len(history), "held_out_s": time.perf_counter() - t1, "evaluation": evaluation}
+        text = json.dumps(strict(kept), allow_nan=False)
+        atomic_write(held_path, lambda f: f.write(text.encode()))
+        kept = json.loads(text)  # as a resumed run reads it back
+        evaluation, held_out_s = kept["evaluation"], kept["held_out_s"]
     return {
         "family": family,
         "controller": controller,
@@ -322,7 +311,7 @@ def compute(
             "held_out": {k: v for k, v in final.items() if k not in ("parameters", "mean_score")},
         }
     text = json.dumps(strict(shipped), indent=1, allow_nan=False).encode()
-    _atomic_write(out / "searched.json", lambda f: f.write(text))
+    atomic_write(out / "searched.json", lambda f: f.write(text))
     return Searches(runs=runs, summary=summary)
 
 
