@@ -113,7 +113,10 @@ class FitConfig:
     the shooting). ``period_tol``: the steady-state period must be within this fraction of the
     target's. ``settle_periods``: periods
     simulated from the fitted state before the steady-state cycle is sought. ``chunks``: the
-    iterations run in this many jitted pieces, between which progress is reported.
+    iterations run in this many jitted pieces, between which progress is reported. ``unroll``: RK4
+    steps per iteration of the loss's loop (``jax.lax.scan``'s ``unroll``): the same steps, fewer
+    loop iterations; on a GPU each costs a few kernel launches, so unrolling runs faster and
+    compiles slower (``benchmarks/bench_fit.py --unroll``).
     """
 
     samples: int = 128
@@ -128,9 +131,10 @@ class FitConfig:
     period_tol: float = 0.02
     settle_periods: int = 30
     chunks: int = 10
+    unroll: int = 1
 
     def __post_init__(self):
-        for key, low in (("samples", 16), ("steps", 1), ("settle_periods", 0), ("chunks", 1)):
+        for key, low in (("samples", 16), ("steps", 1), ("settle_periods", 0), ("chunks", 1), ("unroll", 1)):
             value = getattr(self, key)
             if int(value) != value or value < low:
                 raise ValueError(f"FitConfig: {key} must be an integer >= {low}, got {value}")
@@ -500,17 +504,17 @@ def _decode(u: dict, template, problem: _Problem):
     return net, u["y0"] * problem.state_scale, jnp.exp(u["log_period"] * _PERIOD_STEP) * problem.period
 
 
-def _orbit_errors(net, y0: Array, period, problem: _Problem, samples: int) -> tuple[Array, Array]:
+def _orbit_errors(net, y0: Array, period, problem: _Problem, samples: int, unroll: int = 1) -> tuple[Array, Array]:
     """Per-joint aligned mean squared error of the orbit from ``y0`` over ``period``, and the
     state after it."""
-    ys = _states(net, y0.reshape(-1), period / samples, samples).reshape((samples + 1,) + y0.shape)
+    ys = _states(net, y0.reshape(-1), period / samples, samples, unroll=unroll).reshape((samples + 1,) + y0.shape)
     mse, _ = aligned_errors(ys[:-1, 0, :] @ problem.readout.T, problem.target, problem.weights)
     return mse, ys[-1]
 
 
 def _loss(u: dict, template, problem: _Problem, config: FitConfig) -> Array:
     net, y0, period = _decode(u, template, problem)
-    mse, end = _orbit_errors(net, y0, period, problem, config.samples)
+    mse, end = _orbit_errors(net, y0, period, problem, config.samples, config.unroll)
     periodic = jnp.mean(((end - y0) / problem.state_scale) ** 2)
     return (
         jnp.sum(problem.weights * mse)
@@ -544,6 +548,13 @@ def _problem(model: FitModel, target_curves: np.ndarray, state_scale: np.ndarray
 def _optimizer(config: FitConfig) -> optax.GradientTransformation:
     schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps, alpha=config.final_fraction)
     return optax.adam(schedule)
+
+
+@eqx.filter_jit
+def _begin(loss: Callable, u, template, problems, config: FitConfig):
+    """The optimiser's state and the loss of every lane at the start (one compiled call)."""
+    losses = jax.vmap(lambda u, t, p: loss(u, t, p, config))(u, template, problems)
+    return jax.vmap(_optimizer(config).init)(u), losses
 
 
 @eqx.filter_jit
@@ -591,10 +602,10 @@ def minimise(
     last fifth of the chunks). With ``mesh`` (:func:`cpgjax.sharding.batch_mesh`), the lanes
     are split over its devices.
     """
-    opt_state = jax.vmap(_optimizer(config).init)(u)
+    opt_state, first = _begin(loss, u, template, problems, config)
     bad = jnp.zeros(jax.tree.leaves(u)[0].shape[0], bool)
     length = config.steps // config.chunks
-    history = [np.asarray(jax.vmap(lambda u, t, p: loss(u, t, p, config))(u, template, problems))]
+    history = [np.asarray(first)]
     iterations = np.zeros(bad.shape[0], int)  # steps with a finite loss: a failing lane stops early
     for chunk in range(config.chunks):
         u, opt_state, bad, losses = _run_chunk(loss, u, opt_state, bad, template, problems, config, length, mesh)
@@ -696,13 +707,26 @@ def aligned_cycles(curves: Array, targets: Array, weights: Array | None = None) 
     return mse, shift, jnp.fft.irfft(spectrum, m, axis=1)
 
 
-def _cycle_errors(cycle, problems: _Problem) -> tuple[np.ndarray, np.ndarray]:
+@eqx.filter_jit
+def _cycle_errors(cycle, problems: _Problem) -> tuple[Array, Array, Array]:
     """Per lane: the RMS per joint (deg) of a batch of limit cycles' read-outs against the
-    targets, and the read-outs shifted to the targets' time origin, ``(B, M, J)`` (NaN where no
-    cycle was found)."""
+    targets, the read-outs shifted to the targets' time origin, ``(B, M, J)`` (NaN where no
+    cycle was found), and the cycles' leading Floquet multipliers (modulus)."""
     curves = jnp.einsum("bmn,bjn->bmj", cycle.orbit[:, :, 0, :], problems.readout)
     mse, _, aligned = aligned_cycles(curves, problems.target, problems.weights)
-    return np.sqrt(np.asarray(mse)), np.asarray(aligned)
+    return jnp.sqrt(mse), aligned, jnp.abs(cycle.leading_multiplier)
+
+
+@eqx.filter_jit
+def _start_variables(template, start, y0: Array, periods: Array, problems: _Problem) -> dict:
+    """The optimiser's variables at the design's limit cycle (its own state and period where no
+    cycle was found)."""
+    found = jnp.isfinite(start.period)
+    y = jnp.where(found[:, None, None], start.state, y0)
+    return jax.vmap(_encode)(template, y, jnp.where(found, start.period, periods), problems)
+
+
+_decode_batch = eqx.filter_jit(jax.vmap(_decode))
 
 
 def fit(
@@ -744,15 +768,13 @@ def fit(
     scale = np.where(found[:, None, None], np.asarray(start.scale), fallback)
     curves = [_curves(t, joints, config.samples) for t in targets]
     problems = stack([_problem(m, c, scale[i]) for i, (m, c) in enumerate(zip(models, curves, strict=True))])
-    design_rms, design_cycles = _cycle_errors(start, problems)
-    y_start = jnp.where(found[:, None, None], start.state, y0)
-    u = jax.vmap(_encode)(template, y_start, jnp.where(found, start.period, periods), problems)
+    design_rms, design_cycles, _ = jax.tree.map(np.asarray, _cycle_errors(start, problems))
+    u = _start_variables(template, start, y0, periods, problems)
     u, history, iterations, plateau = minimise(_loss, u, template, problems, config, progress, mesh)
-    net, y_fit, period = jax.vmap(_decode)(u, template, problems)
+    net, y_fit, period = _decode_batch(u, template, problems)
     cycle = _cycles(net, y_fit, period, config, mesh)
-    rms, cycles = _cycle_errors(cycle, problems)
+    rms, cycles, multiplier = jax.tree.map(np.asarray, _cycle_errors(cycle, problems))
     cycle_period = np.asarray(cycle.period)
-    multiplier = np.abs(np.asarray(cycle.leading_multiplier))
     fit_mse = _fit_errors(net, y_fit, period, problems, config.samples, mesh)
     target_period = np.asarray(periods)
     status, reasons = _status(

@@ -243,15 +243,16 @@ def _section_value(system, k: int):
     return (system.negative if isinstance(system, SwitchedNetwork) else system).offset[k]
 
 
-def _states(system, y: Array, dt, n: int, vector: bool = True) -> Array:
-    """``y`` and the ``n`` RK4 states after it, shape ``(n + 1,) + y.shape``."""
+def _states(system, y: Array, dt, n: int, vector: bool = True, unroll: int = 1) -> Array:
+    """``y`` and the ``n`` RK4 states after it, shape ``(n + 1,) + y.shape`` (``unroll`` steps
+    per iteration of the loop: ``jax.lax.scan``'s)."""
     to_carry, step, from_carry = _stepper(system, vector)
 
     def body(c, _):
         c = step(c, dt)
         return c, from_carry(c)
 
-    return jnp.concatenate([y[None], jax.lax.scan(body, to_carry(y), None, length=n)[1]])
+    return jnp.concatenate([y[None], jax.lax.scan(body, to_carry(y), None, length=n, unroll=unroll)[1]])
 
 
 def _half_range(ys: Array) -> Array:
