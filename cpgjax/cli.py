@@ -141,6 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
     sr.add_argument("--out", default="cpgjax-search", help="output folder, resumed if it exists (default: %(default)s)")
     sr.add_argument("--population", type=int, default=16, help="CMA-ES population, even (default: %(default)s)")
     sr.add_argument("--generations", type=int, default=8, help="generations (default: %(default)s)")
+    sr.add_argument(
+        "--restarts",
+        type=int,
+        default=1,
+        help="independent searches per family and controller, restart r with seed + r, one batch per generation;"
+        " the one that falls least on the held-out scenarios is kept (default: %(default)s)",
+    )
     sr.add_argument("--scenarios", type=int, default=4, help="push scenarios per candidate (default: %(default)s)")
     sr.add_argument("--horizon", type=float, default=6.0, help="simulated seconds per rollout (default: %(default)s)")
     sr.add_argument("--held-out", type=int, default=64, help="held-out scenarios (default: %(default)s)")

@@ -83,7 +83,9 @@ def test_the_searched_mean_beats_the_initial_mean_on_held_out_scenarios():
     start = {"trunk_kp": 30.0, "trunk_kd": 3.0}
     cma = optimise.CMA(box, POPULATION, start, std_init=0.3, seed=0)
     rows = [
-        optimise.run_generation(cma, base, g, scenarios=SCENARIOS, horizon_s=HORIZON_S, randomisation=EARLY, seed=0)
+        optimise.run_generation(
+            [cma], base, g, scenarios=SCENARIOS, horizon_s=HORIZON_S, randomisation=EARLY, seeds=[0]
+        )[0]
         for g in range(4)
     ]
     assert [r["generation"] for r in rows] == [0, 1, 2, 3]
@@ -146,6 +148,56 @@ def test_search_job_resumes_its_generations_and_refuses_other_settings(tmp_path,
         assert run["computed_generations_this_run"] == 0
         assert run["held_out_s"] == before["searches"][name]["held_out_s"]
     assert set(json.loads((fresh / "searched.json").read_text())["sets"]["hybrid"]) == {"open", "reset"}
+
+
+def test_restarts_are_independent_searches_met_by_one_held_out_set(tmp_path):
+    """Two restarts of 4 candidates: one batch of 2 x 4 x 2 lanes per generation (the compiled
+    shape of the other tests), resumed together; the kept one fell least on the shared held-out rows."""
+    settings = dict(
+        families="hybrid",
+        controllers="open",
+        population=POPULATION // 2,
+        scenarios=SCENARIOS,
+        horizon_s=HORIZON_S,
+        held_out=POPULATION,
+        restarts=2,
+        randomisation=EARLY,
+        progress=False,
+    )
+    first = search_job.run(tmp_path, generations=1, **settings)
+    assert first["searches"]["hybrid-open"]["computed_generations_this_run"] == 2  # a generation of each
+    second = search_job.run(tmp_path, generations=2, **settings)
+    run = second["searches"]["hybrid-open"]
+    assert run["computed_generations_this_run"] == 2
+    histories = [
+        json.loads((tmp_path / "hybrid-open" / name).read_text()) for name in ("history.json", "history-1.json")
+    ]
+    assert [len(h) for h in histories] == [2, 2]
+    assert histories[0][0]["mean"] != histories[1][0]["mean"]  # seeds 0 and 1: other candidates, other scenarios
+    held = run["held_out"]
+    assert [one["seed"] for one in held["restarts"]] == [0, 1]
+    assert [one["parameters"] for one in held["restarts"]] == [h[-1]["mean"] for h in histories]
+    rates = [one["fall_rate"] for one in held["restarts"]]
+    chosen = held["chosen_restart"]
+    assert rates[chosen] == min(rates) and held["final"] == held["restarts"][chosen]
+    assert run["final_mean"] == held["restarts"][chosen]["parameters"]
+    # every set met the same rows: the per-scenario outcomes in the folder have one length
+    kept = json.loads((tmp_path / "hybrid-open" / "held_out.json").read_text())["evaluation"]
+    assert {len(one["fell"]) for one in [kept["initial"], *kept["restarts"]]} == {POPULATION}
+    assert second["table"][0]["restart_fall_rates"] == rates
+    shipped = json.loads((tmp_path / "searched.json").read_text())["sets"]["hybrid"]["open"]
+    assert [one["seed"] for one in shipped["restarts"]] == [0, 1] and shipped["parameters"] == run["final_mean"]
+    again = search_job.run(tmp_path, generations=2, **settings)["searches"]["hybrid-open"]
+    assert again["computed_generations_this_run"] == 0 and again["held_out_s"] == run["held_out_s"]
+
+
+def test_the_kept_restart_fell_least_then_scored_highest():
+    restarts = [
+        {"fall_rate": 0.2, "mean_score": 0.9},
+        {"fall_rate": 0.1, "mean_score": 0.5},
+        {"fall_rate": 0.1, "mean_score": 0.6},
+    ]
+    assert search_job._chosen(restarts) == 2
 
 
 def test_the_shipped_searched_sets_cover_every_family_and_controller_inside_their_boxes():

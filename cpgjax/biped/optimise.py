@@ -15,7 +15,9 @@ meets the same rows, so that the ranking is not the luck of the draw. A candidat
 
 survival first, then the thighs and knees on the CPG's angles. Speed and step length are not in
 it: :func:`evaluate` reports them beside the score. Held-out scenarios (:func:`held_out`) come
-from another seed stream than any generation's.
+from another seed stream than any generation's. Independent searches of one parameter space (the
+restarts of ``cpgjax search --restarts``, each with its own seed) share one batch per generation
+(:func:`run_generation`, :func:`evaluate_blocks`).
 
 It is the package's one gait search (it replaced a home-made cross-entropy loop, which had found
 the nominal open-loop gains, :class:`~cpgjax.biped.walker.Gains`' defaults, and scored a gap from
@@ -35,7 +37,6 @@ import dataclasses
 import functools
 import json
 import math
-from collections.abc import Callable
 from pathlib import Path
 
 import equinox as eqx
@@ -59,8 +60,12 @@ __all__ = [
     "best_controller",
     "cpg_speed",
     "evaluate",
+    "evaluate_blocks",
+    "grid",
     "held_out",
     "initial_mean",
+    "outcomes",
+    "run_generation",
     "score",
     "searched",
     "searched_parameters",
@@ -261,6 +266,64 @@ def _runner(n_steps: int, mesh: Mesh | None):
     return jax.jit(lambda batch: W.outcome(W.rollout(mx, batch, n_steps, mesh=mesh, estimator=estimator)[0], batch))
 
 
+def outcomes(
+    base: W.Walker,
+    values: dict[str, np.ndarray],
+    rows: dict,
+    *,
+    horizon_s: float,
+    randomisation: robustness.Randomisation | None = None,
+    mesh: Mesh | None = None,
+) -> dict[str, np.ndarray]:
+    """Lane by lane: lane ``i`` is ``base`` with the parameters ``values[name][i]`` on scenario
+    row ``i`` of ``rows`` (both ``(N,)`` per key). Its ``score``, ``fell``, ``speed_m_s``,
+    ``step_length_m`` and ``tracking_error_rad``, each ``(N,)``: one batch of ``N`` lanes (the
+    same compiled rollout for every call of one ``N`` and horizon, whatever the controller)."""
+    batch = robustness.walkers(with_parameters(base, values), rows, randomisation)
+    n_steps = round(horizon_s / float(model.load_model().opt.timestep))
+    result = _runner(n_steps, mesh)(batch)
+    out = {
+        "score": np.asarray(score(result, horizon_s)),
+        "fell": np.asarray(result.fell),
+        "speed_m_s": np.asarray(result.speed_m_s),
+        "step_length_m": np.asarray(result.step_length_m),
+        "tracking_error_rad": np.asarray(result.tracking_error_rad),
+    }
+    out["score"] = np.where(np.isfinite(out["score"]), out["score"], -1.0)  # a non-finite lane scores as a fall
+    return out
+
+
+def grid(candidates: dict[str, np.ndarray], table: dict) -> tuple[dict, dict]:
+    """The lanes of every candidate (``(P,)`` per key) on every row of ``table`` (``K`` rows):
+    candidate-major, ``P K`` lanes."""
+    p = len(next(iter(candidates.values())))
+    k = len(table["length"])
+    lanes = {name: np.repeat(np.asarray(v, float), k) for name, v in candidates.items()}
+    return lanes, {c: np.tile(v, p) for c, v in table.items()}
+
+
+def evaluate_blocks(
+    base: W.Walker,
+    blocks: list[tuple[dict[str, np.ndarray], dict]],
+    *,
+    horizon_s: float,
+    randomisation: robustness.Randomisation | None = None,
+    mesh: Mesh | None = None,
+) -> list[dict[str, np.ndarray]]:
+    """:func:`evaluate` of several ``(candidates, table)`` blocks (of one parameter space) in one
+    batch: each block's candidates meet its own table's rows."""
+    grids = [grid(c, t) for c, t in blocks]
+    values = {k: np.concatenate([g[0][k] for g in grids]) for k in grids[0][0]}
+    rows = {k: np.concatenate([g[1][k] for g in grids]) for k in grids[0][1]}
+    out = outcomes(base, values, rows, horizon_s=horizon_s, randomisation=randomisation, mesh=mesh)
+    parts, start = [], 0
+    for candidates, table in blocks:
+        p, k = len(next(iter(candidates.values()))), len(table["length"])
+        parts.append({name: v[start : start + p * k].reshape(p, k) for name, v in out.items()})
+        start += p * k
+    return parts
+
+
 def evaluate(
     base: W.Walker,
     candidates: dict[str, np.ndarray],
@@ -272,26 +335,8 @@ def evaluate(
 ) -> dict[str, np.ndarray]:
     """Every candidate (``candidates[name]`` ``(P,)``) on every scenario row of ``table`` (``K``
     rows): ``score``, ``fell``, ``speed_m_s``, ``step_length_m`` and ``tracking_error_rad``, each
-    ``(P, K)``. One batch of ``P K`` lanes (the same compiled rollout for every call of one
-    ``P K`` and horizon, whatever the controller)."""
-    names = list(candidates)
-    p = len(candidates[names[0]])
-    k = len(table["length"])
-    lanes = {name: np.repeat(np.asarray(candidates[name], float), k) for name in names}
-    batch = with_parameters(base, lanes)
-    rows = {c: np.tile(v, p) for c, v in table.items()}
-    batch = robustness.walkers(batch, rows, randomisation)
-    n_steps = round(horizon_s / float(model.load_model().opt.timestep))
-    result = _runner(n_steps, mesh)(batch)
-    out = {
-        "score": np.asarray(score(result, horizon_s)),
-        "fell": np.asarray(result.fell),
-        "speed_m_s": np.asarray(result.speed_m_s),
-        "step_length_m": np.asarray(result.step_length_m),
-        "tracking_error_rad": np.asarray(result.tracking_error_rad),
-    }
-    out["score"] = np.where(np.isfinite(out["score"]), out["score"], -1.0)  # a non-finite lane scores as a fall
-    return {name: v.reshape(p, k) for name, v in out.items()}
+    ``(P, K)``, from one batch of ``P K`` lanes (:func:`outcomes`)."""
+    return evaluate_blocks(base, [(candidates, table)], horizon_s=horizon_s, randomisation=randomisation, mesh=mesh)[0]
 
 
 @dataclasses.dataclass
@@ -340,38 +385,42 @@ class CMA:
 
 
 def run_generation(
-    cma: CMA,
+    cmas: list[CMA],
     base: W.Walker,
     generation: int,
     *,
     scenarios: int,
     horizon_s: float,
     randomisation: robustness.Randomisation | None,
-    seed: int,
+    seeds: list[int],
     mesh: Mesh | None = None,
-    on_done: Callable[[dict], None] | None = None,
-) -> dict:
-    """One generation: ask, evaluate on the generation's scenarios (seed ``seed * 100003 +
-    generation``), tell. Returns its row: mean and best candidate score, walked fraction, and the
-    median speed and step length of the population (reported, not scored)."""
-    unit, values = cma.ask(generation)
-    table = robustness.sample(scenarios, seed * 100003 + generation, randomisation)
-    out = evaluate(base, values, table, horizon_s=horizon_s, randomisation=randomisation, mesh=mesh)
-    scores = out["score"].mean(axis=1)
-    cma.tell(generation, unit, scores)
-    best = int(np.argmax(scores))
-    row = {
-        "generation": generation,
-        "best_score": float(scores[best]),
-        "mean_score": float(scores.mean()),
-        "walked_fraction": float(1 - out["fell"].mean()),
-        "median_speed_m_s": float(np.nanmedian(out["speed_m_s"])),
-        "median_step_length_m": float(np.nanmedian(out["step_length_m"]))
-        if np.isfinite(out["step_length_m"]).any()
-        else None,
-        "best": {k: float(v[best]) for k, v in values.items()},
-        "mean": cma.current_mean(),
-    }
-    if on_done is not None:
-        on_done(row)
-    return row
+) -> list[dict]:
+    """One generation of independent searches (``cmas``, of one parameter space, with their
+    ``seeds``) in one batch: each asks, meets its generation's scenarios (seed
+    ``seed * 100003 + generation``) and is told its scores. Returns a row per search: mean and
+    best candidate score, walked fraction, and the median speed and step length of the
+    population (reported, not scored)."""
+    asked = [cma.ask(generation) for cma in cmas]
+    tables = [robustness.sample(scenarios, seed * 100003 + generation, randomisation) for seed in seeds]
+    blocks = list(zip([values for _, values in asked], tables, strict=True))
+    outs = evaluate_blocks(base, blocks, horizon_s=horizon_s, randomisation=randomisation, mesh=mesh)
+    rows = []
+    for cma, (unit, values), out in zip(cmas, asked, outs, strict=True):
+        scores = out["score"].mean(axis=1)
+        cma.tell(generation, unit, scores)
+        best = int(np.argmax(scores))
+        rows.append(
+            {
+                "generation": generation,
+                "best_score": float(scores[best]),
+                "mean_score": float(scores.mean()),
+                "walked_fraction": float(1 - out["fell"].mean()),
+                "median_speed_m_s": float(np.nanmedian(out["speed_m_s"])),
+                "median_step_length_m": float(np.nanmedian(out["step_length_m"]))
+                if np.isfinite(out["step_length_m"]).any()
+                else None,
+                "best": {k: float(v[best]) for k, v in values.items()},
+                "mean": cma.current_mean(),
+            }
+        )
+    return rows

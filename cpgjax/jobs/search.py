@@ -15,15 +15,23 @@ refused, naming what differs; other families or controllers are not, so one fold
 searches run one at a time or side by side (one process per family and controller, each on its
 own core), and a run over all of them then only assembles what they computed.
 
-Then the initial mean (the nominal set) and the final mean are evaluated on the same
-``held_out`` scenarios, from a seed stream no generation draws from: fall rate with its Wilson
-95 % interval, overall and for pushes up to 100 N, mean score, median speed and step length
-(reported, never scored). The evaluation is kept in ``held_out.json`` beside the search's
-history and reused while the search has the same generations and final mean. ``DIR/summary.json``
-has one entry per search and ``table``: family, controller, held-out fall rates of the initial and
-the final mean. ``DIR/searched.json`` holds the final means with their held-out figures, their
-convergence curves and the settings, in the form the package ships
-(:func:`cpgjax.biped.optimise.searched`): copied to ``cpgjax/biped/searched.json``, a run's sets
+With ``restarts`` R > 1, each family and controller is searched R times independently: restart
+``r`` is the search of seed ``seed + r`` (its CMA-ES draws and its generations' scenarios), all R
+in one MJX batch per generation, restart 0 in ``history.json`` / ``state.npz`` and restart ``r``
+in ``history-r.json`` / ``state-r.npz`` (so a folder takes more restarts later).
+
+Then the initial mean (the nominal set) and every restart's final mean are evaluated on the same
+``held_out`` scenarios (those of ``seed``), from a seed stream no generation draws from: fall
+rate with its Wilson 95 % interval, overall and for pushes up to 100 N, mean score, median speed
+and step length (reported, never scored). The restart that fell least (then: the higher mean
+score) is the set's final mean; its held-out figures are in-sample for that choice. The
+evaluation is kept in ``held_out.json`` beside the search's histories and reused while they hold
+the same generations and final means. ``DIR/summary.json`` has one entry per search and
+``table``: family, controller, held-out fall rates of the initial and the final mean, and each
+restart's. ``DIR/searched.json`` holds the final means with their held-out figures, their
+convergence curves, each restart's seed, final mean and fall rates, and the settings, in the form
+the package ships (:func:`cpgjax.biped.optimise.searched`): copied to
+``cpgjax/biped/searched.json``, a run's sets
 become the walk and robustness jobs' defaults.
 """
 
@@ -74,6 +82,12 @@ def _load_state(path: Path, cma: optimise.CMA) -> int:
     return done
 
 
+def _paths(out: Path, restart: int) -> tuple[Path, Path]:
+    """Restart ``restart``'s history and CMA-ES state (restart 0: ``history.json``, ``state.npz``)."""
+    suffix = "" if restart == 0 else f"-{restart}"
+    return out / f"history{suffix}.json", out / f"state{suffix}.npz"
+
+
 def evaluate_held_out(
     base: W.Walker,
     means: dict[str, dict],
@@ -81,23 +95,29 @@ def evaluate_held_out(
     *,
     horizon_s: float,
     randomisation: robustness.Randomisation,
-    chunk: int,
+    lanes: int,
     mesh: Mesh | None = None,
 ) -> dict:
-    """Each parameter set of ``means`` on every row of ``table``, in batches of ``chunk``
-    scenarios per set (padded: the generations' compiled shape); per set the statistics of the
-    module docstring."""
+    """Each parameter set of ``means`` on every row of ``table``, in batches of ``lanes`` (padded:
+    the generations' compiled shape); per set the statistics of the module docstring."""
     names = list(means)
     n = len(table["length"])
-    candidates = {k: np.asarray([means[m][k] for m in names]) for k in means[names[0]]}
+    values, rows = optimise.grid({k: np.asarray([means[m][k] for m in names]) for k in means[names[0]]}, table)
+    total = len(names) * n
     parts = []
-    for start in range(0, n, chunk):
-        rows = np.arange(start, min(start + chunk, n))
-        padded = np.concatenate([rows, np.full(chunk - rows.size, rows[-1])])
-        part = {c: v[padded] for c, v in table.items()}
-        out = optimise.evaluate(base, candidates, part, horizon_s=horizon_s, randomisation=randomisation, mesh=mesh)
-        parts.append({k: v[:, : rows.size] for k, v in out.items()})
-    out = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
+    for start in range(0, total, lanes):
+        index = np.arange(start, min(start + lanes, total))
+        padded = np.concatenate([index, np.full(lanes - index.size, index[-1])])
+        out = optimise.outcomes(
+            base,
+            {k: v[padded] for k, v in values.items()},
+            {k: v[padded] for k, v in rows.items()},
+            horizon_s=horizon_s,
+            randomisation=randomisation,
+            mesh=mesh,
+        )
+        parts.append({k: v[: index.size] for k, v in out.items()})
+    out = {k: np.concatenate([p[k] for p in parts]).reshape(len(names), n) for k in parts[0]}
     low = table["push_force_n"] <= robustness.LOW_PUSH_N
     result = {}
     for i, name in enumerate(names):
@@ -119,6 +139,11 @@ def evaluate_held_out(
     return result
 
 
+def _chosen(restarts: list[dict]) -> int:
+    """The restart whose final mean fell least on the held-out scenarios (then the higher mean score)."""
+    return min(range(len(restarts)), key=lambda r: (restarts[r]["fall_rate"], -restarts[r]["mean_score"]))
+
+
 def search_one(
     out: Path,
     family: str,
@@ -126,6 +151,7 @@ def search_one(
     *,
     population: int,
     generations: int,
+    restarts: int,
     scenarios: int,
     horizon_s: float,
     held_out: int,
@@ -135,76 +161,110 @@ def search_one(
     progress: bool = True,
     mesh: Mesh | None = None,
 ) -> dict:
-    """One family and controller into ``out`` (resumed where it holds finished generations)."""
+    """One family and controller into ``out``: ``restarts`` independent searches (restart ``r``
+    with seed ``seed + r``), one batch per generation, each resumed where it holds finished
+    generations."""
     out.mkdir(parents=True, exist_ok=True)
     base = optimise.base_walker(family, controller)
     box = optimise.space(controller)
     start = optimise.initial_mean(base, box)
-    cma = optimise.CMA(box, population, start, std_init=std_init, seed=seed)
-    history_path, state_path = out / "history.json", out / "state.npz"
-    done = _load_state(state_path, cma)
-    history = json.loads(history_path.read_text())[:done] if history_path.exists() else []
-    if len(history) != done:
-        raise UsageError(f"search: {out} holds {len(history)} history rows for {done} generations; use another --out")
+    seeds = [seed + r for r in range(restarts)]
+    cmas = [optimise.CMA(box, population, start, std_init=std_init, seed=s) for s in seeds]
+    done, histories = [], []
+    for r, cma in enumerate(cmas):
+        history_path, state_path = _paths(out, r)
+        done.append(_load_state(state_path, cma))
+        history = json.loads(history_path.read_text())[: done[r]] if history_path.exists() else []
+        if len(history) != done[r]:
+            raise UsageError(
+                f"search: {history_path} holds {len(history)} history rows for {done[r]} generations; use another --out"
+            )
+        histories.append(history)
     computed = 0
     t0 = time.perf_counter()
-    for generation in range(done, generations):
-        row = optimise.run_generation(
-            cma,
+    for generation in range(min(done), generations):
+        active = [r for r in range(restarts) if done[r] == generation]
+        rows = optimise.run_generation(
+            [cmas[r] for r in active],
             base,
             generation,
             scenarios=scenarios,
             horizon_s=horizon_s,
             randomisation=randomisation,
-            seed=seed,
+            seeds=[seeds[r] for r in active],
             mesh=mesh,
         )
-        row["wall_s"] = time.perf_counter() - t0
-        history.append(row)
-        text = json.dumps(history, indent=1).encode()
-        atomic_write(history_path, lambda f, text=text: f.write(text))
-        _save_state(state_path, cma, generation + 1)
-        computed += 1
-        if progress:
-            print(
-                f"search {family}-{controller}: generation {generation} best {row['best_score']:.3f} "
-                f"mean {row['mean_score']:.3f} walked {row['walked_fraction']:.2f}",
-                flush=True,
-            )
+        for r, row in zip(active, rows, strict=True):
+            row["wall_s"] = time.perf_counter() - t0
+            histories[r].append(row)
+            history_path, state_path = _paths(out, r)
+            text = json.dumps(histories[r], indent=1).encode()
+            atomic_write(history_path, lambda f, text=text: f.write(text))
+            _save_state(state_path, cmas[r], generation + 1)
+            done[r] += 1
+            if progress:
+                print(
+                    f"search {family}-{controller} restart {r}: generation {generation} best {row['best_score']:.3f} "
+                    f"mean {row['mean_score']:.3f} walked {row['walked_fraction']:.2f}",
+                    flush=True,
+                )
+        computed += len(active)
     search_s = time.perf_counter() - t0
-    final = cma.current_mean()
+    finals = [cma.current_mean() for cma in cmas]
     held_path = out / "held_out.json"
     kept = json.loads(held_path.read_text()) if held_path.exists() else None
-    if kept and kept["generations"] == len(history) and kept["evaluation"]["final"]["parameters"] == final:
-        evaluation, held_out_s = kept["evaluation"], kept["held_out_s"]
-    else:
+    lengths = [len(h) for h in histories]
+    if not (
+        kept
+        and kept["generations"] == lengths
+        and [one["parameters"] for one in kept["evaluation"]["restarts"]] == finals
+    ):
         table = optimise.held_out(held_out, randomisation, seed)
         t1 = time.perf_counter()
-        evaluation = evaluate_held_out(
+        means = {"initial": start} | {f"restart{r}": final for r, final in enumerate(finals)}
+        sets = evaluate_held_out(
             base,
-            {"initial": start, "final": final},
+            means,
             table,
             horizon_s=horizon_s,
             randomisation=randomisation,
-            chunk=population * scenarios // 2,
+            lanes=restarts * population * scenarios,
             mesh=mesh,
         )
-        kept = {"generations": len(history), "held_out_s": time.perf_counter() - t1, "evaluation": evaluation}
+        each = [sets[f"restart{r}"] | {"seed": seeds[r]} for r in range(restarts)]
+        chosen = _chosen(each)
+        evaluation = {"initial": sets["initial"], "final": each[chosen], "chosen_restart": chosen, "restarts": each}
+        kept = {"generations": lengths, "held_out_s": time.perf_counter() - t1, "evaluation": evaluation}
         text = json.dumps(strict(kept), allow_nan=False)
         atomic_write(held_path, lambda f: f.write(text.encode()))
         kept = json.loads(text)  # as a resumed run reads it back
-        evaluation, held_out_s = kept["evaluation"], kept["held_out_s"]
+    evaluation = kept["evaluation"]
+    chosen = evaluation["chosen_restart"]
     return {
         "family": family,
         "controller": controller,
-        "generations": len(history),
+        "generations": len(histories[chosen]),
+        "restarts": restarts,
+        "chosen_restart": chosen,
         "initial_mean": start,
-        "final_mean": final,
+        "final_mean": finals[chosen],
         "computed_generations_this_run": computed,
         "search_s": search_s,
-        "held_out_s": held_out_s,
-        "history": history,
+        "held_out_s": kept["held_out_s"],
+        "history": histories[chosen],
+        "histories": histories,
         "held_out": evaluation,
+    }
+
+
+def _without_lanes(run: dict) -> dict:
+    """A search's summary entry: no history rows, no per-scenario outcomes (they stay in its folder)."""
+    held = run["held_out"]
+    clean = lambda one: {k: v for k, v in one.items() if k != "fell"}  # noqa: E731
+    return {k: v for k, v in run.items() if k not in ("history", "histories")} | {
+        "held_out": held
+        | {"initial": clean(held["initial"]), "final": clean(held["final"])}
+        | {"restarts": [clean(one) for one in held["restarts"]]}
     }
 
 
@@ -223,6 +283,7 @@ def compute(
     controllers="open",
     population: int = 16,
     generations: int = 8,
+    restarts: int = 1,
     scenarios: int = 4,
     horizon_s: float = 6.0,
     held_out: int = 64,
@@ -236,10 +297,10 @@ def compute(
     r = robustness.Randomisation() if randomisation is None else randomisation
     families = _split(families, optimise.FAMILIES, "family")
     controllers = _split(controllers, tuple(W.CONTROLLERS), "controller")
-    if population < 4 or population % 2 or generations < 1 or scenarios < 1 or held_out < 1:
+    if population < 4 or population % 2 or min(generations, restarts, scenarios, held_out) < 1:
         raise UsageError(
-            f"search: population={population} (even, >= 4), generations={generations}, scenarios={scenarios}"
-            f" and held_out={held_out} (>= 1) out of range"
+            f"search: population={population} (even, >= 4), generations={generations}, restarts={restarts},"
+            f" scenarios={scenarios} and held_out={held_out} (>= 1) out of range"
         )
     if not horizon_s > 0:
         raise UsageError(f"search: horizon_s={horizon_s} must be > 0 (tracking is scored after {W.SETTLE_S} s)")
@@ -247,7 +308,7 @@ def compute(
         raise UsageError(f"search: std_init={std_init} must be in (0, 1] (a share of each parameter's range)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    shared = {  # every search of the folder: not the families, controllers or generations
+    shared = {  # every search of the folder: not the families, controllers, generations or restarts
         "population": population,
         "scenarios": scenarios,
         "horizon_s": horizon_s,
@@ -259,7 +320,13 @@ def compute(
         "randomisation": dataclasses.asdict(r),
     }
     check_config(out, shared, "search")
-    settings = {"families": families, "controllers": controllers, **shared, "generations": generations}
+    settings = {
+        "families": families,
+        "controllers": controllers,
+        **shared,
+        "generations": generations,
+        "restarts": restarts,
+    }
     runs = {}
     for family in families:
         for controller in controllers:
@@ -269,6 +336,7 @@ def compute(
                 controller,
                 population=population,
                 generations=generations,
+                restarts=restarts,
                 scenarios=scenarios,
                 horizon_s=horizon_s,
                 held_out=held_out,
@@ -289,18 +357,18 @@ def compute(
             },
             "final_median_speed_m_s": run["held_out"]["final"]["median_speed_m_s"],
             "final_median_step_length_m": run["held_out"]["final"]["median_step_length_m"],
+            "chosen_restart": run["chosen_restart"],
+            "restart_fall_rates": [one["fall_rate"] for one in run["held_out"]["restarts"]],
+            "restart_fall_rates_up_to_100n": [one["fall_rate_up_to_100n"] for one in run["held_out"]["restarts"]],
         }
         for run in runs.values()
     ]
     summary = {
         "settings": settings,
         "table": table,
-        "searches": {k: {kk: vv for kk, vv in v.items() if kk != "history"} for k, v in runs.items()},
+        "searches": {k: _without_lanes(v) for k, v in runs.items()},
         "machine": machine_info(),
     }
-    for v in summary["searches"].values():  # the per-lane outcomes stay in the runs, not the summary
-        for which in v["held_out"].values():
-            which.pop("fell", None)
     shipped = {"settings": settings, "machine": summary["machine"], "sets": {}}
     for name, one in summary["searches"].items():
         final = one["held_out"]["final"]
@@ -309,6 +377,10 @@ def compute(
             "generations": one["generations"],
             "convergence": [{k: row[k] for k in CONVERGENCE} for row in runs[name]["history"]],
             "held_out": {k: v for k, v in final.items() if k not in ("parameters", "mean_score")},
+            "restarts": [
+                {k: v for k, v in each.items() if k in ("seed", "parameters", "fall_rate", "fall_rate_up_to_100n")}
+                for each in one["held_out"]["restarts"]
+            ],
         }
     text = json.dumps(strict(shipped), indent=1, allow_nan=False).encode()
     atomic_write(out / "searched.json", lambda f: f.write(text))
@@ -328,6 +400,7 @@ def main(args) -> dict:
         controllers=args.controller,
         population=args.population,
         generations=args.generations,
+        restarts=args.restarts,
         scenarios=args.scenarios,
         horizon_s=args.horizon,
         held_out=args.held_out,
