@@ -195,7 +195,7 @@ def _lane_loss(u: dict, template, lane: _Lane, config: F.FitConfig) -> Array:
     def one(x, y0, problem, period_target):
         u_s = _evaluate(u["coef"], x) | {"y0": y0}
         net, y, period = F._decode(u_s, template, problem)
-        mse, end = F._orbit_errors(net, y, period, problem, config.samples)
+        mse, end = F._orbit_errors(net, y, period, problem, config.samples, config.unroll)
         periodic = jnp.mean(((end - y) / problem.state_scale) ** 2)
         return (
             jnp.sum(problem.weights * mse)
@@ -451,9 +451,8 @@ def _score(models, lanes, requests, config):
             problems.append(lane["problems"][s])
             where.append((k, s))
     cycle = F._cycles(stack(nets), jnp.stack(y0s), jnp.stack(periods), config, None)
-    rms, aligned = F._cycle_errors(cycle, stack(problems))
+    rms, aligned, multiplier = jax.tree.map(np.asarray, F._cycle_errors(cycle, stack(problems)))
     cycle_period = np.asarray(cycle.period)
-    multiplier = np.abs(np.asarray(cycle.leading_multiplier))
     out, i = [], 0
     for _, (k, speeds, _) in zip(models, lanes, strict=True):
         s = len(speeds)
