@@ -236,6 +236,8 @@ def test_a_fall_sets_done_and_freezes_the_lane(lanes):
     assert bool(state.fell[4]) and 0 < float(state.t_fall[4]) < STEPS * 0.005
     frozen = np.asarray(trace.done[4])
     assert frozen.any() and np.allclose(trace.qpos[4][frozen], trace.qpos[4][frozen][0])
+    for saved in (trace.torque, trace.load, trace.cpg, trace.com_velocity):  # what the trace reads stops too
+        assert np.array_equal(saved[4][frozen], np.broadcast_to(saved[4][frozen][0], saved[4][frozen].shape))
     assert np.allclose(trace.t[4][frozen], float(state.t_fall[4]))  # its clock stopped at the fall
     assert np.isnan(float(W.outcome(state, batch).recovery_s[4]))
 
