@@ -636,7 +636,7 @@ def step(
     )
     # a lane keeps the state of the step it fell at (the last finite one if it turned non-finite):
     # the walker's own fields and the physics' state; the rest of mjx.Data is derived from that
-    # state by the next step, so it is not selected (at B = 32768 that pass moved 0.7 GB a step)
+    # state by the next step, so it is not selected (10 % faster on a CPU; no change on an H100)
     keep = state.done | ~finite
     select = lambda old, now: jnp.where(keep, old, now)  # noqa: E731
     held = {name: select(getattr(state.data, name), getattr(new, name)) for name in FROZEN_DATA}
