@@ -13,7 +13,8 @@ is the first one half a cycle later, sign-reversed (as in Table 2). Each target 
 ``fit.paper_model(target)``: the harmonic-balance design of the paper's switched CPG for it. Building
 targets and models is timed apart and not part of either rate.
 
-* cpgjax: ``fit.fit(models, targets, config=FitConfig(steps=--steps, samples=--samples, unroll=--unroll))`` on the
+* cpgjax: ``fit.fit(models, targets, config=FitConfig(steps=--steps, samples=--samples, unroll=--unroll,
+  segments=--segments))`` on the
   whole batch at once, in JAX's default float32 (x64 is turned off explicitly). The whole call is
   timed, the harmonic-balance start's limit cycle, the Adam iterations, the steady-state cycle and
   the checks included: the first call (compile + run), then the best of ``--repeats`` (1) warm calls
@@ -119,6 +120,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--chunks", type=int, default=defaults.chunks, help="FitConfig.chunks (divides --steps)")
     parser.add_argument("--samples", type=int, default=defaults.samples, help="FitConfig.samples; target samples")
     parser.add_argument("--unroll", type=int, default=defaults.unroll, help="FitConfig.unroll (RK4 steps per loop)")
+    parser.add_argument(
+        "--segments",
+        type=int,
+        default=defaults.segments,
+        help="FitConfig.segments (multiple shooting; divides --samples)",
+    )
     parser.add_argument("--repeats", type=int, default=1, help="warm cpgjax calls timed (best is kept)")
     parser.add_argument("--scipy-samples", type=int, default=5, help="targets fitted by scipy (timed, one by one)")
     parser.add_argument(
@@ -396,11 +403,14 @@ def speed_verdict(platform: str, speedup: float | None) -> tuple[bool | None, bo
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    config = fit.FitConfig(steps=args.steps, chunks=args.chunks, samples=args.samples, unroll=args.unroll)
+    config = fit.FitConfig(
+        steps=args.steps, chunks=args.chunks, samples=args.samples, unroll=args.unroll, segments=args.segments
+    )
     env = environment(steps_per_period=config.samples)
     print(environment_line(env))
     print(
-        f"fit: paper model, {config.samples} RK4 steps/period (unroll {config.unroll}), {config.steps} Adam steps"
+        f"fit: paper model, {config.samples} RK4 steps/period (unroll {config.unroll}, {config.segments} segments),"
+        f" {config.steps} Adam steps"
         f" in {config.chunks} chunks, float32; scipy least_squares (trf, diff_step {args.diff_step:g},"
         f" max_nfev {args.scipy_max_nfev}) on solve_ivp RK45 rtol=atol={SCIPY_TOL:g}"
     )

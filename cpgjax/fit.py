@@ -116,7 +116,12 @@ class FitConfig:
     iterations run in this many jitted pieces, between which progress is reported. ``unroll``: RK4
     steps per iteration of the loss's loop (``jax.lax.scan``'s ``unroll``): the same steps, fewer
     loop iterations; on a GPU each costs a few kernel launches, so unrolling runs faster and
-    compiles slower (``benchmarks/bench_fit.py --unroll``).
+    compiles slower (``benchmarks/bench_fit.py --unroll``). ``segments``: multiple shooting; the
+    loss integrates the period as this many segments side by side, each from a state of its own
+    among the variables, and the periodicity penalty joins each segment's end to the next one's
+    start (the last to the first). The steps are the same, but the loop is ``segments`` times
+    shorter, which is what a GPU waits for; 1 is single shooting from ``y0``. The fit is scored
+    on its steady-state cycle from the first segment's state either way.
     """
 
     samples: int = 128
@@ -132,9 +137,17 @@ class FitConfig:
     settle_periods: int = 30
     chunks: int = 10
     unroll: int = 1
+    segments: int = 1
 
     def __post_init__(self):
-        for key, low in (("samples", 16), ("steps", 1), ("settle_periods", 0), ("chunks", 1), ("unroll", 1)):
+        for key, low in (
+            ("samples", 16),
+            ("steps", 1),
+            ("settle_periods", 0),
+            ("chunks", 1),
+            ("unroll", 1),
+            ("segments", 1),
+        ):
             value = getattr(self, key)
             if int(value) != value or value < low:
                 raise ValueError(f"FitConfig: {key} must be an integer >= {low}, got {value}")
@@ -145,6 +158,8 @@ class FitConfig:
             raise ValueError(f"FitConfig: final_fraction must be in (0, 1], got {self.final_fraction}")
         if self.steps % self.chunks:
             raise ValueError(f"FitConfig: steps={self.steps} must be a multiple of chunks={self.chunks}")
+        if self.samples % self.segments:
+            raise ValueError(f"FitConfig: samples={self.samples} must be a multiple of segments={self.segments}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -512,10 +527,33 @@ def _orbit_errors(net, y0: Array, period, problem: _Problem, samples: int, unrol
     return mse, ys[-1]
 
 
+def _segment_errors(net, starts: Array, period, problem: _Problem, samples: int, unroll: int = 1):
+    """:func:`_orbit_errors` by multiple shooting: ``starts`` ``(S, 2, n)``, segment ``s``
+    integrated over ``period / S`` from ``starts[s]``, all at once. Returns the errors of the
+    segments' orbit, joined in order, and each segment's end ``(S, 2, n)``."""
+    count, shape = starts.shape[0], starts.shape[1:]
+    m = samples // count
+    ys = jax.vmap(lambda y: _states(net, y.reshape(-1), period / samples, m, unroll=unroll))(starts)
+    ys = ys.reshape((count, m + 1) + shape)
+    curves = ys[:, :-1, 0, :].reshape((samples, shape[1])) @ problem.readout.T
+    mse, _ = aligned_errors(curves, problem.target, problem.weights)
+    return mse, ys[:, -1]
+
+
+def _segment_starts(u: dict, y0: Array, problem: _Problem) -> Array:
+    """The segments' starts ``(S, 2, n)``: ``y0``, then the variables ``u["starts"]``."""
+    return jnp.concatenate([y0[None], u["starts"] * problem.state_scale[None]])
+
+
 def _loss(u: dict, template, problem: _Problem, config: FitConfig) -> Array:
     net, y0, period = _decode(u, template, problem)
-    mse, end = _orbit_errors(net, y0, period, problem, config.samples, config.unroll)
-    periodic = jnp.mean(((end - y0) / problem.state_scale) ** 2)
+    if config.segments == 1:
+        mse, end = _orbit_errors(net, y0, period, problem, config.samples, config.unroll)
+        periodic = jnp.mean(((end - y0) / problem.state_scale) ** 2)
+    else:
+        starts = _segment_starts(u, y0, problem)
+        mse, ends = _segment_errors(net, starts, period, problem, config.samples, config.unroll)
+        periodic = jnp.mean(((ends - jnp.roll(starts, -1, axis=0)) / problem.state_scale[None]) ** 2)
     return (
         jnp.sum(problem.weights * mse)
         + config.period_weight * (period / problem.period - 1) ** 2
@@ -718,12 +756,22 @@ def _cycle_errors(cycle, problems: _Problem) -> tuple[Array, Array, Array]:
 
 
 @eqx.filter_jit
-def _start_variables(template, start, y0: Array, periods: Array, problems: _Problem) -> dict:
+def _start_variables(template, start, y0: Array, periods: Array, problems: _Problem, config: FitConfig) -> dict:
     """The optimiser's variables at the design's limit cycle (its own state and period where no
-    cycle was found)."""
+    cycle was found); with segments, their starts on the orbit from there."""
     found = jnp.isfinite(start.period)
     y = jnp.where(found[:, None, None], start.state, y0)
-    return jax.vmap(_encode)(template, y, jnp.where(found, start.period, periods), problems)
+    period = jnp.where(found, start.period, periods)
+    u = jax.vmap(_encode)(template, y, period, problems)
+    if config.segments > 1:
+        m = config.samples // config.segments
+
+        def starts(net, y, period, problem):
+            ys = _states(net, y.reshape(-1), period / config.samples, config.samples - m)[m::m]
+            return ys.reshape((config.segments - 1,) + y.shape) / problem.state_scale[None]
+
+        u["starts"] = jax.vmap(starts)(template, y, period, problems)
+    return u
 
 
 _decode_batch = eqx.filter_jit(jax.vmap(_decode))
@@ -769,7 +817,7 @@ def fit(
     curves = [_curves(t, joints, config.samples) for t in targets]
     problems = stack([_problem(m, c, scale[i]) for i, (m, c) in enumerate(zip(models, curves, strict=True))])
     design_rms, design_cycles, _ = jax.tree.map(np.asarray, _cycle_errors(start, problems))
-    u = _start_variables(template, start, y0, periods, problems)
+    u = _start_variables(template, start, y0, periods, problems, config)
     u, history, iterations, plateau = minimise(_loss, u, template, problems, config, progress, mesh)
     net, y_fit, period = _decode_batch(u, template, problems)
     cycle = _cycles(net, y_fit, period, config, mesh)

@@ -343,6 +343,10 @@ def _lane(subject, cycles, speeds, starts, trained, joints, degree, config):
 
 def _fit_lanes(requests, model: str, joints, degree: int, config, progress) -> list[SpeedFit]:
     """Fit every request ``(subject, cycles, trained)`` as one vmapped batch."""
+    if config.segments != 1:
+        raise ValueError(
+            f"speed modulation shoots each speed's period whole: FitConfig.segments must be 1, got {config.segments}"
+        )
     starts_by_subject = {}
     for subject, cycles, _ in requests:
         if subject not in starts_by_subject:

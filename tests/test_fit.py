@@ -49,6 +49,17 @@ def test_fit_recovers_a_cycle_generated_by_the_model():
     assert float(result.cycle_period[0]) == pytest.approx(1.2, rel=1e-2)
 
 
+@pytest.mark.slow  # 40 s of CPU (2-core machine, shared)
+def test_a_segmented_fit_recovers_the_cycle_too():
+    truth = sine_target("truth", 20.0, 5.0, 1.2)
+    model = dataclasses.replace(F.extended_model(sine_target("start", 15.0, 0.0, 1.0), harmonics=1), period=1.2)
+    config = F.FitConfig(samples=64, steps=600, chunks=6, learning_rate=0.02, segments=4)
+    result = F.fit(model, truth, config=config)
+    assert result.y0.shape == (1,) + model.y0.shape  # the first segment's start: the state fitted
+    assert float(result.rms_deg[0, 0]) < 0.05  # scored on the steady-state cycle from there
+    assert float(result.cycle_period[0]) == pytest.approx(1.2, rel=1e-2)
+
+
 def test_aligned_errors_do_not_see_a_time_shift():
     tgt = paper_targets(n=64).array()
     model = np.roll(tgt, 5, axis=0) + 0.3
@@ -64,14 +75,20 @@ def test_aligned_errors_do_not_see_a_time_shift():
     np.testing.assert_allclose(base, 0.09, rtol=1e-4)  # only the 0.3 deg offset remains
 
 
-@pytest.mark.slow  # 38 s of CPU (2-core machine, shared)
-def test_loss_gradient_matches_finite_differences(x64):
+@pytest.mark.slow  # 38 s of CPU a case (2-core machine, shared)
+@pytest.mark.parametrize("segments", [1, 4])
+def test_loss_gradient_matches_finite_differences(x64, segments):
     tgt = paper_targets(n=64)
     model = F.paper_model(tgt, samples=64)
     problem = F._problem(model, tgt.array(), np.abs(model.y0) + 1.0)
     u = F._encode(model.network, jnp.asarray(model.y0), model.period, problem)
+    keys = ["eps0", "p1", "Omega0", "offset1", "c_product0", "y0", "log_period", "switch_phase"]
+    if segments > 1:  # the other segments start on the design's orbit
+        orbit = F._states(model.network, jnp.asarray(model.y0).reshape(-1), model.period / 64, 48)
+        u["starts"] = orbit[16::16].reshape((3,) + model.y0.shape) / problem.state_scale[None]
+        keys.append("starts")
     u = jax.tree.map(lambda x: x + 0.01, u)  # away from the optimum
-    config = F.FitConfig(samples=64)
+    config = F.FitConfig(samples=64, segments=segments)
 
     def loss(u):
         return F._loss(u, model.network, problem, config)
@@ -79,9 +96,9 @@ def test_loss_gradient_matches_finite_differences(x64):
     grads = jax.jit(jax.grad(loss))(u)
     f = jax.jit(loss)
     rng = np.random.default_rng(0)
-    for key in ("eps0", "p1", "Omega0", "offset1", "c_product0", "y0", "log_period", "switch_phase"):
+    for key in keys:
         g = np.asarray(grads[key]).ravel()
-        idx = int(np.argmax(np.abs(g))) if key != "y0" else int(rng.integers(g.size))
+        idx = int(np.argmax(np.abs(g))) if key not in ("y0", "starts") else int(rng.integers(g.size))
         h = 1e-6
         bump = np.zeros(g.size)
         bump[idx] = h
@@ -89,6 +106,37 @@ def test_loss_gradient_matches_finite_differences(x64):
         down = {**u, key: u[key] - bump.reshape(np.shape(u[key]))}
         fd = (float(f(up)) - float(f(down))) / (2 * h)
         assert g[idx] == pytest.approx(fd, rel=1e-4, abs=1e-7), key
+
+
+def test_segments_shoot_the_same_orbit_in_pieces(x64):
+    tgt = paper_targets(n=64)
+    model = F.paper_model(tgt, samples=64)
+    problem = F._problem(model, tgt.array(), np.abs(model.y0) + 1.0)
+    net, y0 = model.network, jnp.asarray(model.y0)
+    whole, end = F._orbit_errors(net, y0, model.period, problem, 64)
+    orbit = np.asarray(F._states(net, y0.reshape(-1), model.period / 64, 64)).reshape((65,) + y0.shape)
+    starts = jnp.asarray(orbit[:-1:16])  # four segments from the states the single shot passes
+    pieces, ends = F._segment_errors(net, starts, model.period, problem, 64)
+    np.testing.assert_allclose(pieces, whole, rtol=1e-10)
+    np.testing.assert_allclose(ends[:-1], starts[1:], atol=1e-10)  # each segment ends at the next start
+    np.testing.assert_allclose(ends[-1], end, atol=1e-10)
+    # the optimiser's variables start the segments on the orbit from the state the fit begins at
+    config = dataclasses.replace(SMALL, samples=64, segments=4)
+    cycle = F._cycles(
+        jax.tree.map(lambda x: jnp.asarray(x)[None], net), y0[None], jnp.asarray([model.period]), config, None
+    )
+    u = F._start_variables(
+        jax.tree.map(lambda x: jnp.asarray(x)[None], net),
+        cycle,
+        y0[None],
+        jnp.asarray([model.period]),
+        jax.tree.map(lambda x: jnp.asarray(x)[None], problem),
+        config,
+    )
+    assert u["starts"].shape == (1, 3) + y0.shape
+    state, period = jnp.asarray(cycle.state[0], jnp.float64), float(cycle.period[0])
+    on_cycle = np.asarray(F._states(net, state.reshape(-1), period / 64, 48)).reshape((49,) + y0.shape)
+    np.testing.assert_allclose(np.asarray(u["starts"][0]) * problem.state_scale, on_cycle[16::16], rtol=1e-6)
 
 
 @pytest.mark.slow  # 56 s of CPU (2-core machine, shared)
@@ -144,6 +192,8 @@ def test_bad_input_is_refused():
         F.FitConfig(steps=7, chunks=2)
     with pytest.raises(ValueError, match="learning_rate must be > 0, got -1"):
         F.FitConfig(learning_rate=-1)
+    with pytest.raises(ValueError, match="samples=64 must be a multiple of segments=5"):
+        F.FitConfig(samples=64, segments=5)
     with pytest.raises(ValueError, match="paper's CPG has no joint 'ankle'"):
         F.model_class_bound(normative_gait(), ("ankle",))
 

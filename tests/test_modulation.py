@@ -106,6 +106,8 @@ def test_speed_errors_name_the_subject_and_the_value():
         M.fit_across_speed([*good[:3], hip_cycle("S1", 0.6, 1.0)])
     with pytest.raises(ValueError, match="degree"):
         M.fit_across_speed(good[:3], degree=2)
+    with pytest.raises(ValueError, match="FitConfig.segments must be 1, got 4"):
+        M.fit_across_speed(good, config=F.FitConfig(samples=32, segments=4))
     with pytest.raises(UsageError, match=r"--across speed: .*subject 'S2' has 2 speed"):
         job.speed_groups([*good, hip_cycle("S2", 1.0, 0.0), hip_cycle("S2", 1.3, 0.0)])
     with pytest.raises(SystemExit) as exit_:
