@@ -540,18 +540,13 @@ def _segment_errors(net, starts: Array, period, problem: _Problem, samples: int,
     return mse, ys[:, -1]
 
 
-def _segment_starts(u: dict, y0: Array, problem: _Problem) -> Array:
-    """The segments' starts ``(S, 2, n)``: ``y0``, then the variables ``u["starts"]``."""
-    return jnp.concatenate([y0[None], u["starts"] * problem.state_scale[None]])
-
-
 def _loss(u: dict, template, problem: _Problem, config: FitConfig) -> Array:
     net, y0, period = _decode(u, template, problem)
     if config.segments == 1:
         mse, end = _orbit_errors(net, y0, period, problem, config.samples, config.unroll)
         periodic = jnp.mean(((end - y0) / problem.state_scale) ** 2)
     else:
-        starts = _segment_starts(u, y0, problem)
+        starts = jnp.concatenate([y0[None], u["starts"] * problem.state_scale[None]])  # (S, 2, n)
         mse, ends = _segment_errors(net, starts, period, problem, config.samples, config.unroll)
         periodic = jnp.mean(((ends - jnp.roll(starts, -1, axis=0)) / problem.state_scale[None]) ** 2)
     return (
@@ -667,7 +662,8 @@ class FitResult:
     ``rms_deg`` (``(B, J)``): phase-aligned RMS of the steady-state limit cycle, found by
     shooting from the fitted state after ``settle_periods``, against the target;
     ``design_rms_deg``: the same for the harmonic-balance start; ``fit_rms_deg``: the RMS of the
-    fitted orbit inside the loss. ``period`` and ``cycle_period``: the fitted and the steady-state
+    fitted orbit, one period shot whole from the fitted state (the loss's orbit when
+    ``segments`` is 1). ``period`` and ``cycle_period``: the fitted and the steady-state
     periods (s), ``target_period`` the target's; ``multiplier``: the steady-state cycle's leading
     Floquet multiplier (modulus); ``loss``: the final loss; ``history``: the loss at the start and
     at the end of each chunk, ``(B, chunks + 1)``; ``iterations``: optimiser steps taken; ``status``:
