@@ -56,7 +56,6 @@ Falls (trunk below half the standing height, pitch beyond 0.8 rad) and non-finit
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 from typing import NamedTuple
@@ -463,9 +462,6 @@ class WalkState(eqx.Module):
         return self.done
 
 
-#: the fields of ``mjx.Data`` that a stopped lane keeps: the physics' state, and what
-#: :class:`Trace` and :func:`outcome` read
-FROZEN_DATA = ("time", "qpos", "qvel", "act", "ctrl", "qacc_warmstart", "xfrc_applied", "sensordata")
 SETTLE_S = 2.0  # measurements of steps and of the nominal tracking error start here
 #: the sensors the phase estimator reads, in its sample order (:func:`sensors`)
 SENSORS = ("load_a_n", "load_b_n", "thigh_a_rad")
@@ -634,14 +630,9 @@ def step(
         estimated_phase=estimated_phase,
         estimator=estimator_state,
     )
-    # a lane keeps the state of the step it fell at (the last finite one if it turned non-finite):
-    # the walker's own fields and the physics' state; the rest of mjx.Data is derived from that
-    # state by the next step, so it is not selected (10 % faster on a CPU; no change on an H100)
+    # a lane keeps the state of the step it fell at (the last finite one if it turned non-finite)
     keep = state.done | ~finite
-    select = lambda old, now: jnp.where(keep, old, now)  # noqa: E731
-    held = {name: select(getattr(state.data, name), getattr(new, name)) for name in FROZEN_DATA}
-    walking = jax.tree.map(select, dataclasses.replace(state, data=None), dataclasses.replace(moved, data=None))
-    frozen = dataclasses.replace(walking, data=new.replace(**held))
+    frozen = jax.tree.map(lambda old, now: jnp.where(keep, old, now), state, moved)
     return eqx.tree_at(lambda s: (s.done, s.t_fall), frozen, (done, moved.t_fall))
 
 
