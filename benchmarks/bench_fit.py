@@ -14,7 +14,7 @@ is the first one half a cycle later, sign-reversed (as in Table 2). Each target 
 targets and models is timed apart and not part of either rate.
 
 * cpgjax: ``fit.fit(models, targets, config=FitConfig(steps=--steps, samples=--samples, unroll=--unroll,
-  segments=--segments))`` on the
+  segments=--segments, gradient=--gradient))`` on the
   whole batch at once, in JAX's default float32 (x64 is turned off explicitly). The whole call is
   timed, the harmonic-balance start's limit cycle, the Adam iterations, the steady-state cycle and
   the checks included: the first call (compile + run), then the best of ``--repeats`` (1) warm calls
@@ -125,6 +125,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         type=int,
         default=defaults.segments,
         help="FitConfig.segments (multiple shooting; divides --samples)",
+    )
+    parser.add_argument(
+        "--gradient",
+        choices=("reverse", "forward"),
+        default=defaults.gradient,
+        help="FitConfig.gradient (how the loss is differentiated)",
     )
     parser.add_argument("--repeats", type=int, default=1, help="warm cpgjax calls timed (best is kept)")
     parser.add_argument("--scipy-samples", type=int, default=5, help="targets fitted by scipy (timed, one by one)")
@@ -404,12 +410,18 @@ def speed_verdict(platform: str, speedup: float | None) -> tuple[bool | None, bo
 def main(argv=None) -> int:
     args = parse_args(argv)
     config = fit.FitConfig(
-        steps=args.steps, chunks=args.chunks, samples=args.samples, unroll=args.unroll, segments=args.segments
+        steps=args.steps,
+        chunks=args.chunks,
+        samples=args.samples,
+        unroll=args.unroll,
+        segments=args.segments,
+        gradient=args.gradient,
     )
     env = environment(steps_per_period=config.samples)
     print(environment_line(env))
     print(
-        f"fit: paper model, {config.samples} RK4 steps/period (unroll {config.unroll}, {config.segments} segments),"
+        f"fit: paper model, {config.samples} RK4 steps/period (unroll {config.unroll}, {config.segments} segments,"
+        f" {config.gradient} mode),"
         f" {config.steps} Adam steps"
         f" in {config.chunks} chunks, float32; scipy least_squares (trf, diff_step {args.diff_step:g},"
         f" max_nfev {args.scipy_max_nfev}) on solve_ivp RK45 rtol=atol={SCIPY_TOL:g}"

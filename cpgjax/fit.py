@@ -19,7 +19,8 @@ switch location of switched networks included) by reverse-mode autodiff of one p
 ``lax.scan``. That stores ``samples`` states and RK4 stages per lane, a few kilobytes, so a batch
 of thousands of targets fits in memory, and every lane takes the same number of steps, which is
 what ``vmap`` needs; an adaptive diffrax solve would make every lane wait for the slowest and
-would need event handling at each switch.
+would need event handling at each switch. (``FitConfig.gradient="forward"`` takes the same
+gradient in forward mode instead: one tangent per variable through a single pass, no backward one.)
 
 The penalty form (``y0`` and ``T`` free, periodicity penalised) keeps the loss smooth and cheap.
 The fitted orbit is then checked where it matters: :func:`fit` simulates ``settle_periods`` from
@@ -44,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.flatten_util import ravel_pytree
 from jax.sharding import Mesh
 from jaxtyping import Array, ArrayLike
 
@@ -87,6 +89,22 @@ _COUPLINGS = ("c_velocity", "c_product", "c_mixed")
 _ANGLE_SCALE = 10.0  # degrees: offsets are optimised in units of 10 deg
 
 
+def _forward_value_and_grad(loss: Callable) -> Callable:
+    """``jax.value_and_grad(loss)`` in forward mode: the loss's directional derivatives along
+    every variable at once (``vmap`` of ``jvp`` over the identity), from one primal pass."""
+
+    def value_and_grad(u, *args):
+        flat, unravel = ravel_pytree(u)
+        along = jax.vmap(lambda t: jax.jvp(lambda x: loss(unravel(x), *args), (flat,), (t,)))
+        values, slopes = along(jnp.eye(flat.size, dtype=flat.dtype))
+        return values[0], unravel(slopes)
+
+    return value_and_grad
+
+
+_GRADIENTS = {"reverse": jax.value_and_grad, "forward": _forward_value_and_grad}
+
+
 class FitStatus(enum.IntEnum):
     """Outcome of one target's fit: the first of these conditions that fails, in this order.
     ``CONVERGED`` needs all of them: a finite loss, a stable steady-state cycle whose period
@@ -121,7 +139,12 @@ class FitConfig:
     among the variables, and the periodicity penalty joins each segment's end to the next one's
     start (the last to the first). The steps are the same, but the loop is ``segments`` times
     shorter, which is what a GPU waits for; 1 is single shooting from ``y0``. The fit is scored
-    on its steady-state cycle from the first segment's state either way.
+    on its steady-state cycle from the first segment's state either way. ``gradient``: how the
+    loss is differentiated: ``"reverse"`` (backpropagation through the loop: one pass forward,
+    one back) or ``"forward"`` (forward mode: one tangent per variable carried through a single
+    pass; the same gradient with no backward loop, but as many tangents as a lane has
+    variables, 80 for the paper model, about 10x the reverse mode's time on a CPU: for a GPU
+    whose time goes to the loop's kernels rather than to arithmetic, ``benchmarks/README.md``).
     """
 
     samples: int = 128
@@ -138,8 +161,11 @@ class FitConfig:
     chunks: int = 10
     unroll: int = 1
     segments: int = 1
+    gradient: str = "reverse"
 
     def __post_init__(self):
+        if self.gradient not in _GRADIENTS:
+            raise ValueError(f"FitConfig: gradient must be one of {sorted(_GRADIENTS)}, got {self.gradient!r}")
         for key, low in (
             ("samples", 16),
             ("steps", 1),
@@ -597,7 +623,7 @@ def _run_chunk(loss: Callable, u, opt_state, bad, template, problem, config: Fit
     def one(u, opt_state, bad, template, problem):
         def step(carry, _):
             u, opt_state, bad = carry
-            value, grads = jax.value_and_grad(loss)(u, template, problem, config)
+            value, grads = _GRADIENTS[config.gradient](loss)(u, template, problem, config)
             finite = jnp.isfinite(value) & jnp.all(
                 jnp.asarray([jnp.all(jnp.isfinite(g)) for g in jax.tree.leaves(grads)])
             )

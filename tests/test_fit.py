@@ -75,24 +75,31 @@ def test_aligned_errors_do_not_see_a_time_shift():
     np.testing.assert_allclose(base, 0.09, rtol=1e-4)  # only the 0.3 deg offset remains
 
 
-@pytest.mark.slow  # 38 s of CPU a case (2-core machine, shared)
-@pytest.mark.parametrize("segments", [1, 4])
-def test_loss_gradient_matches_finite_differences(x64, segments):
+def _paper_loss(segments):
+    """The paper model's loss on its own targets (64 samples) as a function of its variables,
+    and variables a little away from the optimum (with segments, the others start on the
+    design's orbit)."""
     tgt = paper_targets(n=64)
     model = F.paper_model(tgt, samples=64)
     problem = F._problem(model, tgt.array(), np.abs(model.y0) + 1.0)
     u = F._encode(model.network, jnp.asarray(model.y0), model.period, problem)
-    keys = ["eps0", "p1", "Omega0", "offset1", "c_product0", "y0", "log_period", "switch_phase"]
-    if segments > 1:  # the other segments start on the design's orbit
+    if segments > 1:
         orbit = F._states(model.network, jnp.asarray(model.y0).reshape(-1), model.period / 64, 48)
         u["starts"] = orbit[16::16].reshape((3,) + model.y0.shape) / problem.state_scale[None]
-        keys.append("starts")
-    u = jax.tree.map(lambda x: x + 0.01, u)  # away from the optimum
     config = F.FitConfig(samples=64, segments=segments)
 
     def loss(u):
         return F._loss(u, model.network, problem, config)
 
+    return loss, jax.tree.map(lambda x: x + 0.01, u)
+
+
+@pytest.mark.slow  # 38 s of CPU a case (2-core machine, shared)
+@pytest.mark.parametrize("segments", [1, 4])
+def test_loss_gradient_matches_finite_differences(x64, segments):
+    loss, u = _paper_loss(segments)
+    keys = ["eps0", "p1", "Omega0", "offset1", "c_product0", "y0", "log_period", "switch_phase"]
+    keys += ["starts"] if segments > 1 else []
     grads = jax.jit(jax.grad(loss))(u)
     f = jax.jit(loss)
     rng = np.random.default_rng(0)
@@ -106,6 +113,30 @@ def test_loss_gradient_matches_finite_differences(x64, segments):
         down = {**u, key: u[key] - bump.reshape(np.shape(u[key]))}
         fd = (float(f(up)) - float(f(down))) / (2 * h)
         assert g[idx] == pytest.approx(fd, rel=1e-4, abs=1e-7), key
+
+
+@pytest.mark.slow  # 25 s of CPU a case (2-core machine, shared)
+@pytest.mark.parametrize("segments", [1, 4])
+def test_forward_mode_gives_the_reverse_gradient(x64, segments):
+    loss, u = _paper_loss(segments)
+    value, grads = jax.jit(jax.value_and_grad(loss))(u)
+    f_value, f_grads = jax.jit(F._GRADIENTS["forward"](loss))(u)
+    assert float(f_value) == pytest.approx(float(value), rel=1e-12)
+    assert jax.tree.structure(f_grads) == jax.tree.structure(grads)
+    scale = max(float(jnp.max(jnp.abs(g))) for g in jax.tree.leaves(grads) if g.size)
+    for key in grads:
+        np.testing.assert_allclose(f_grads[key], grads[key], rtol=1e-8, atol=1e-10 * scale, err_msg=key)
+
+
+@pytest.mark.slow  # 25 s of CPU (2-core machine, shared)
+def test_a_fit_in_forward_mode_takes_the_same_steps():
+    truth = sine_target("truth", 20.0, 5.0, 1.2)
+    model = dataclasses.replace(F.extended_model(sine_target("start", 15.0, 0.0, 1.0), harmonics=1), period=1.2)
+    reverse = F.fit(model, truth, config=SMALL)
+    forward = F.fit(model, truth, config=dataclasses.replace(SMALL, gradient="forward"))
+    np.testing.assert_allclose(forward.history, reverse.history, rtol=1e-4)
+    np.testing.assert_allclose(forward.y0, reverse.y0, rtol=1e-3)  # float32 Adam: rounding differs
+    assert float(forward.history[0, -1]) < float(forward.history[0, 0])  # the steps went somewhere
 
 
 def test_segments_shoot_the_same_orbit_in_pieces(x64):
@@ -194,6 +225,8 @@ def test_bad_input_is_refused():
         F.FitConfig(learning_rate=-1)
     with pytest.raises(ValueError, match="samples=64 must be a multiple of segments=5"):
         F.FitConfig(samples=64, segments=5)
+    with pytest.raises(ValueError, match="gradient must be one of .*, got 'backward'"):
+        F.FitConfig(gradient="backward")
     with pytest.raises(ValueError, match="paper's CPG has no joint 'ankle'"):
         F.model_class_bound(normative_gait(), ("ankle",))
 
