@@ -132,6 +132,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=defaults.gradient,
         help="FitConfig.gradient (how the loss is differentiated)",
     )
+    parser.add_argument(
+        "--remat",
+        action=argparse.BooleanOptionalAction,
+        default=defaults.remat,
+        help="FitConfig.remat (recompute each RK4 step in the backward pass)",
+    )
     parser.add_argument("--repeats", type=int, default=1, help="warm cpgjax calls timed (best is kept)")
     parser.add_argument("--scipy-samples", type=int, default=5, help="targets fitted by scipy (timed, one by one)")
     parser.add_argument(
@@ -416,12 +422,13 @@ def main(argv=None) -> int:
         unroll=args.unroll,
         segments=args.segments,
         gradient=args.gradient,
+        remat=args.remat,
     )
     env = environment(steps_per_period=config.samples)
     print(environment_line(env))
     print(
         f"fit: paper model, {config.samples} RK4 steps/period (unroll {config.unroll}, {config.segments} segments,"
-        f" {config.gradient} mode),"
+        f" {config.gradient} mode, remat {config.remat}),"
         f" {config.steps} Adam steps"
         f" in {config.chunks} chunks, float32; scipy least_squares (trf, diff_step {args.diff_step:g},"
         f" max_nfev {args.scipy_max_nfev}) on solve_ivp RK45 rtol=atol={SCIPY_TOL:g}"

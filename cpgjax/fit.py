@@ -145,6 +145,10 @@ class FitConfig:
     pass; the same gradient with no backward loop, but as many tangents as a lane has
     variables, 80 for the paper model, about 10x the reverse mode's time on a CPU: for a GPU
     whose time goes to the loop's kernels rather than to arithmetic, ``benchmarks/README.md``).
+    ``remat``: in reverse mode, recompute each RK4 step in the backward pass
+    (``jax.checkpoint``) instead of storing its intermediates: the loop then stacks only the
+    states, 5 arrays per step for the paper model instead of 314, at one more step's arithmetic
+    backward; the same gradient.
     """
 
     samples: int = 128
@@ -162,8 +166,11 @@ class FitConfig:
     unroll: int = 1
     segments: int = 1
     gradient: str = "reverse"
+    remat: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.remat, bool):
+            raise ValueError(f"FitConfig: remat must be True or False, got {self.remat!r}")
         if self.gradient not in _GRADIENTS:
             raise ValueError(f"FitConfig: gradient must be one of {sorted(_GRADIENTS)}, got {self.gradient!r}")
         for key, low in (
@@ -545,21 +552,24 @@ def _decode(u: dict, template, problem: _Problem):
     return net, u["y0"] * problem.state_scale, jnp.exp(u["log_period"] * _PERIOD_STEP) * problem.period
 
 
-def _orbit_errors(net, y0: Array, period, problem: _Problem, samples: int, unroll: int = 1) -> tuple[Array, Array]:
+def _orbit_errors(
+    net, y0: Array, period, problem: _Problem, samples: int, unroll: int = 1, remat: bool = False
+) -> tuple[Array, Array]:
     """Per-joint aligned mean squared error of the orbit from ``y0`` over ``period``, and the
-    state after it."""
-    ys = _states(net, y0.reshape(-1), period / samples, samples, unroll=unroll).reshape((samples + 1,) + y0.shape)
+    state after it (``unroll``, ``remat``: :class:`FitConfig`'s)."""
+    ys = _states(net, y0.reshape(-1), period / samples, samples, unroll=unroll, remat=remat)
+    ys = ys.reshape((samples + 1,) + y0.shape)
     mse, _ = aligned_errors(ys[:-1, 0, :] @ problem.readout.T, problem.target, problem.weights)
     return mse, ys[-1]
 
 
-def _segment_errors(net, starts: Array, period, problem: _Problem, samples: int, unroll: int = 1):
+def _segment_errors(net, starts: Array, period, problem: _Problem, samples: int, unroll: int = 1, remat: bool = False):
     """:func:`_orbit_errors` by multiple shooting: ``starts`` ``(S, 2, n)``, segment ``s``
     integrated over ``period / S`` from ``starts[s]``, all at once. Returns the errors of the
     segments' orbit, joined in order, and each segment's end ``(S, 2, n)``."""
     count, shape = starts.shape[0], starts.shape[1:]
     m = samples // count
-    ys = jax.vmap(lambda y: _states(net, y.reshape(-1), period / samples, m, unroll=unroll))(starts)
+    ys = jax.vmap(lambda y: _states(net, y.reshape(-1), period / samples, m, unroll=unroll, remat=remat))(starts)
     ys = ys.reshape((count, m + 1) + shape)
     curves = ys[:, :-1, 0, :].reshape((samples, shape[1])) @ problem.readout.T
     mse, _ = aligned_errors(curves, problem.target, problem.weights)
@@ -569,11 +579,11 @@ def _segment_errors(net, starts: Array, period, problem: _Problem, samples: int,
 def _loss(u: dict, template, problem: _Problem, config: FitConfig) -> Array:
     net, y0, period = _decode(u, template, problem)
     if config.segments == 1:
-        mse, end = _orbit_errors(net, y0, period, problem, config.samples, config.unroll)
+        mse, end = _orbit_errors(net, y0, period, problem, config.samples, config.unroll, config.remat)
         periodic = jnp.mean(((end - y0) / problem.state_scale) ** 2)
     else:
         starts = jnp.concatenate([y0[None], u["starts"] * problem.state_scale[None]])  # (S, 2, n)
-        mse, ends = _segment_errors(net, starts, period, problem, config.samples, config.unroll)
+        mse, ends = _segment_errors(net, starts, period, problem, config.samples, config.unroll, config.remat)
         periodic = jnp.mean(((ends - jnp.roll(starts, -1, axis=0)) / problem.state_scale[None]) ** 2)
     return (
         jnp.sum(problem.weights * mse)

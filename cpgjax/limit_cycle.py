@@ -243,10 +243,12 @@ def _section_value(system, k: int):
     return (system.negative if isinstance(system, SwitchedNetwork) else system).offset[k]
 
 
-def _states(system, y: Array, dt, n: int, vector: bool = True, unroll: int = 1) -> Array:
+def _states(system, y: Array, dt, n: int, vector: bool = True, unroll: int = 1, remat: bool = False) -> Array:
     """``y`` and the ``n`` RK4 states after it, shape ``(n + 1,) + y.shape`` (``unroll`` steps
     per iteration of the loop: ``jax.lax.scan``'s)."""
     to_carry, step, from_carry = _stepper(system, vector)
+    if remat:
+        step = jax.checkpoint(step)
 
     def body(c, _):
         c = step(c, dt)

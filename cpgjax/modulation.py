@@ -195,7 +195,7 @@ def _lane_loss(u: dict, template, lane: _Lane, config: F.FitConfig) -> Array:
     def one(x, y0, problem, period_target):
         u_s = _evaluate(u["coef"], x) | {"y0": y0}
         net, y, period = F._decode(u_s, template, problem)
-        mse, end = F._orbit_errors(net, y, period, problem, config.samples, config.unroll)
+        mse, end = F._orbit_errors(net, y, period, problem, config.samples, config.unroll, config.remat)
         periodic = jnp.mean(((end - y) / problem.state_scale) ** 2)
         return (
             jnp.sum(problem.weights * mse)

@@ -75,7 +75,7 @@ def test_aligned_errors_do_not_see_a_time_shift():
     np.testing.assert_allclose(base, 0.09, rtol=1e-4)  # only the 0.3 deg offset remains
 
 
-def _paper_loss(segments):
+def _paper_loss(segments, remat=False):
     """The paper model's loss on its own targets (64 samples) as a function of its variables,
     and variables a little away from the optimum (with segments, the others start on the
     design's orbit)."""
@@ -86,7 +86,7 @@ def _paper_loss(segments):
     if segments > 1:
         orbit = F._states(model.network, jnp.asarray(model.y0).reshape(-1), model.period / 64, 48)
         u["starts"] = orbit[16::16].reshape((3,) + model.y0.shape) / problem.state_scale[None]
-    config = F.FitConfig(samples=64, segments=segments)
+    config = F.FitConfig(samples=64, segments=segments, remat=remat)
 
     def loss(u):
         return F._loss(u, model.network, problem, config)
@@ -117,15 +117,27 @@ def test_loss_gradient_matches_finite_differences(x64, segments):
 
 @pytest.mark.slow  # 25 s of CPU a case (2-core machine, shared)
 @pytest.mark.parametrize("segments", [1, 4])
-def test_forward_mode_gives_the_reverse_gradient(x64, segments):
+def test_forward_mode_and_remat_give_the_reverse_gradient(x64, segments):
     loss, u = _paper_loss(segments)
     value, grads = jax.jit(jax.value_and_grad(loss))(u)
-    f_value, f_grads = jax.jit(F._GRADIENTS["forward"](loss))(u)
-    assert float(f_value) == pytest.approx(float(value), rel=1e-12)
-    assert jax.tree.structure(f_grads) == jax.tree.structure(grads)
     scale = max(float(jnp.max(jnp.abs(g))) for g in jax.tree.leaves(grads) if g.size)
-    for key in grads:
-        np.testing.assert_allclose(f_grads[key], grads[key], rtol=1e-8, atol=1e-10 * scale, err_msg=key)
+    remat_loss, _ = _paper_loss(segments, remat=True)
+    for other in (F._GRADIENTS["forward"](loss), jax.value_and_grad(remat_loss)):
+        o_value, o_grads = jax.jit(other)(u)
+        assert float(o_value) == pytest.approx(float(value), rel=1e-12)
+        assert jax.tree.structure(o_grads) == jax.tree.structure(grads)
+        for key in grads:
+            np.testing.assert_allclose(o_grads[key], grads[key], rtol=1e-8, atol=1e-10 * scale, err_msg=key)
+
+
+def test_remat_keeps_only_the_states_for_the_backward_pass():
+    def stored(remat):  # arrays the loss's forward loop stacks for the backward pass
+        loss, u = _paper_loss(1, remat=remat)
+        scans = [e for e in jax.make_jaxpr(jax.grad(loss))(u).jaxpr.eqns if e.primitive.name == "scan"]
+        assert len(scans) == 2  # the loop forward, then its transpose
+        return len(scans[0].outvars)
+
+    assert stored(True) <= 6 < 100 < stored(False)
 
 
 @pytest.mark.slow  # 25 s of CPU (2-core machine, shared)
@@ -227,6 +239,8 @@ def test_bad_input_is_refused():
         F.FitConfig(samples=64, segments=5)
     with pytest.raises(ValueError, match="gradient must be one of .*, got 'backward'"):
         F.FitConfig(gradient="backward")
+    with pytest.raises(ValueError, match="remat must be True or False, got 'yes'"):
+        F.FitConfig(remat="yes")
     with pytest.raises(ValueError, match="paper's CPG has no joint 'ankle'"):
         F.model_class_bound(normative_gait(), ("ankle",))
 
