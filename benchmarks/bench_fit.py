@@ -14,7 +14,7 @@ is the first one half a cycle later, sign-reversed (as in Table 2). Each target 
 targets and models is timed apart and not part of either rate.
 
 * cpgjax: ``fit.fit(models, targets, config=FitConfig(steps=--steps, samples=--samples, unroll=--unroll,
-  segments=--segments, gradient=--gradient))`` on the
+  segments=--segments, gradient=--gradient, remat=--remat))`` on the
   whole batch at once, in JAX's default float32 (x64 is turned off explicitly). The whole call is
   timed, the harmonic-balance start's limit cycle, the Adam iterations, the steady-state cycle and
   the checks included: the first call (compile + run), then the best of ``--repeats`` (1) warm calls
