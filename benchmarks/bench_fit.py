@@ -31,7 +31,10 @@ targets and models is timed apart and not part of either rate.
   ``sqrt(periodicity_weight / 2n) (y(T) - y0) / scale``. The trajectory is
   ``solve_ivp(method="RK45", rtol=1e-6, atol=1e-6, t_eval=...)`` of the switched network (eq. 11,
   parameter set picked by the sign of the hip velocity turned by the switch phase, as
-  ``SwitchedNetwork.switch_phase`` defines it; ``common.numpy_field`` with the switch phase).
+  ``SwitchedNetwork.switch_phase`` defines it; ``common.numpy_field`` with the switch phase). A
+  trial point whose solve takes more than ``MAX_FIELD_EVALS`` (50,000) field evaluations, about
+  80 times a period's, slides along the switching surface: it gets the diverging points' large
+  residual, and the count of such points is reported.
   Free variables as in cpgjax, in the same order-one scaling: log eps, p, delta, q, Omega and the
   offsets of both halves, the couplings the design leaves nonzero, the switch phase, ``y0`` and
   log T. Start: the same harmonic-balance network, settled ``FitConfig.settle_periods`` periods
@@ -97,6 +100,7 @@ from cpgjax.gait import GaitCycle  # noqa: E402
 
 OMEGA = 1.0  # rad/s: the targets' hip frequency
 SCIPY_TOL = 1e-6  # rtol = atol of the baseline's solve_ivp
+MAX_FIELD_EVALS = 50_000  # per solve_ivp of the baseline; one period takes about 650
 TIME_TARGET_N = 1000  # targets fitted in < TIME_TARGET_S on one GPU
 TIME_TARGET_S = 60.0
 SPEEDUP_TARGET = 100.0  # scipy s/target over cpgjax s/target
@@ -168,10 +172,32 @@ def parse_args(argv=None) -> argparse.Namespace:
 # ---------------------------------------------------------------------------------------------
 
 
+class SolveBudgetExceeded(RuntimeError):
+    """A solve of the baseline took more than ``MAX_FIELD_EVALS`` field evaluations."""
+
+
 def trajectory(negative, positive, hip, phi, y0: np.ndarray, t_eval: np.ndarray):
-    """solve_ivp of the switched field from the flat ``y0`` at ``t_eval`` (from 0 to its last time)."""
+    """solve_ivp of the switched field from the flat ``y0`` at ``t_eval`` (from 0 to its last time).
+
+    Where both parameter sets' fields point into the switching surface, the solution slides along
+    it and RK45's step collapses (a trial point of least_squares found such a state; the solve had
+    crawled to 0.03 s of 6.3 s after 200,000 evaluations): past ``MAX_FIELD_EVALS`` the solve
+    raises :class:`SolveBudgetExceeded`."""
     field = switched_field(negative, positive, hip, phi)
-    return solve_ivp(field, (0.0, float(t_eval[-1])), y0, method="RK45", rtol=SCIPY_TOL, atol=SCIPY_TOL, t_eval=t_eval)
+    count = 0
+
+    def counted(t, y):
+        nonlocal count
+        count += 1
+        if count > MAX_FIELD_EVALS:
+            raise SolveBudgetExceeded(
+                f"solve_ivp: over {MAX_FIELD_EVALS} field evaluations by t = {t:.4g} s of {t_eval[-1]:.4g} s"
+            )
+        return field(t, y)
+
+    return solve_ivp(
+        counted, (0.0, float(t_eval[-1])), y0, method="RK45", rtol=SCIPY_TOL, atol=SCIPY_TOL, t_eval=t_eval
+    )
 
 
 def best_shift(curves: np.ndarray, target: np.ndarray) -> int:
@@ -249,6 +275,7 @@ class Baseline:
         self.masks = [{k: part[k] != 0 for k in COUPLINGS} for part in self.parts]
         self.coupling0 = [{k: part[k][part[k] != 0] for k in COUPLINGS} for part in self.parts]
         self.evaluations = 0
+        self.stalled = 0  # trial points whose solve ran past MAX_FIELD_EVALS
 
     def start(self) -> np.ndarray:
         """Settle the design, pick the state best aligned with the target, set the scale; return x0."""
@@ -297,9 +324,14 @@ class Baseline:
         self.evaluations += 1
         parts, phi, y0, period = self.decode(x)
         m = self.m
-        sol = trajectory(*parts, self.hip, phi, y0, period * np.arange(m + 1) / m)
-        if sol.status != 0 or sol.y.shape[1] != m + 1 or not np.all(np.isfinite(sol.y)):
-            return np.full(m * self.j + 1 + 2 * self.n, 1e3)  # a diverging trial point: a large, finite cost
+        try:
+            sol = trajectory(*parts, self.hip, phi, y0, period * np.arange(m + 1) / m)
+        except SolveBudgetExceeded:
+            self.stalled += 1
+            sol = None
+        if sol is None or sol.status != 0 or sol.y.shape[1] != m + 1 or not np.all(np.isfinite(sol.y)):
+            # a diverging or sliding trial point: a large, finite cost
+            return np.full(m * self.j + 1 + 2 * self.n, 1e3)
         curves = sol.y[: self.n, :m].T @ self.readout.T
         return np.concatenate(
             [
@@ -333,6 +365,7 @@ def run_scipy(models, targets, config: fit.FitConfig, args) -> dict:
                 "nfev": int(sol.nfev),
                 "njev": int(sol.njev) if sol.njev is not None else None,
                 "evaluations": problem.evaluations,
+                "stalled": problem.stalled,
                 "status": int(sol.status),
                 "converged": bool(sol.status > 0),
                 "message": str(sol.message),
@@ -347,7 +380,8 @@ def run_scipy(models, targets, config: fit.FitConfig, args) -> dict:
         r = rows[-1]
         print(
             f"  scipy {target.name}: {seconds:.1f} s, {x0.size} variables, nfev {r['nfev']}, njev {r['njev']},"
-            f" {r['evaluations']} residual evaluations, status {r['status']}"
+            f" {r['evaluations']} residual evaluations ({r['stalled']} stopped at {MAX_FIELD_EVALS} field"
+            f" evaluations), status {r['status']}"
             f" ({'converged' if r['converged'] else 'not converged'}),"
             f" loss {fmt(r['loss_start'])} -> {fmt(r['loss'])}"
         )
@@ -434,12 +468,15 @@ def main(argv=None) -> int:
         f" max_nfev {args.scipy_max_nfev}) on solve_ivp RK45 rtol=atol={SCIPY_TOL:g}"
     )
 
-    start = time.perf_counter()
-    targets, tables = make_targets(args)
-    targets_s = time.perf_counter() - start
-    start = time.perf_counter()
-    models = [fit.paper_model(t) for t in targets]
-    models_s = time.perf_counter() - start
+    # the setup is host work, one small target at a time: on a GPU machine each of its JAX
+    # operations would otherwise be a round trip to the device
+    with jax.default_device(jax.devices("cpu")[0]):
+        start = time.perf_counter()
+        targets, tables = make_targets(args)
+        targets_s = time.perf_counter() - start
+        start = time.perf_counter()
+        models = [fit.paper_model(t) for t in targets]
+        models_s = time.perf_counter() - start
     print(
         f"{args.n} targets (seed {args.seed}, amplitudes x(1 +- {args.amplitude_spread:g}), offsets"
         f" +- {args.offset_spread:g} deg) in {targets_s:.1f} s; their harmonic-balance models in {models_s:.1f} s"
