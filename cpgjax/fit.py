@@ -45,7 +45,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from jax.flatten_util import ravel_pytree
 from jax.sharding import Mesh
 from jaxtyping import Array, ArrayLike
 
@@ -90,14 +89,12 @@ _ANGLE_SCALE = 10.0  # degrees: offsets are optimised in units of 10 deg
 
 
 def _forward_value_and_grad(loss: Callable) -> Callable:
-    """``jax.value_and_grad(loss)`` in forward mode: the loss's directional derivatives along
-    every variable at once (``vmap`` of ``jvp`` over the identity), from one primal pass."""
+    """``jax.value_and_grad(loss)`` in forward mode (``jax.jacfwd``: every variable's tangent
+    at once, from one primal pass, whose value comes back as the auxiliary output)."""
 
     def value_and_grad(u, *args):
-        flat, unravel = ravel_pytree(u)
-        along = jax.vmap(lambda t: jax.jvp(lambda x: loss(unravel(x), *args), (flat,), (t,)))
-        values, slopes = along(jnp.eye(flat.size, dtype=flat.dtype))
-        return values[0], unravel(slopes)
+        grads, value = jax.jacfwd(lambda u: (loss(u, *args),) * 2, has_aux=True)(u)
+        return value, grads
 
     return value_and_grad
 
