@@ -438,6 +438,16 @@ def time_verdict(platform: str, n: int, steps: int, first_s: float) -> tuple[boo
     return (None, "; ".join(why)) if why else (first_s < TIME_TARGET_S, "")
 
 
+def phases(marks: list[float], total: float) -> dict:
+    """Where one fit call's time went, from its start and the end of each chunk of iterations:
+    up to the end of the first chunk, each later chunk, and the final check after the last."""
+    return {
+        "to_first_chunk": marks[1] - marks[0],
+        "chunks": np.diff(marks[1:]).tolist() or [0.0],
+        "after": marks[0] + total - marks[-1],
+    }
+
+
 def speed_verdict(platform: str, speedup: float | None) -> tuple[bool | None, bool]:
     """The speed-up target against scipy is a same-CPU comparison: judged only when cpgjax ran on
     the CPU (scipy always does). Returns the verdict (None: not judged) and whether it was the same CPU."""
@@ -483,8 +493,18 @@ def main(argv=None) -> int:
     )
 
     # --- cpgjax: the whole batch in one call
-    res, timing = time_calls(lambda: fit.fit(models, targets, config=config), args.repeats)
+    calls = []  # per call: its start, then the end of each chunk of iterations
+
+    def fit_all():
+        marks = [time.perf_counter()]
+        calls.append(marks)
+        return fit.fit(models, targets, config=config, progress=lambda done, total: marks.append(time.perf_counter()))
+
+    res, timing = time_calls(fit_all, args.repeats)
     warm = timing["warm_s"]
+    timing["phases_s"] = [
+        phases(marks, total) for marks, total in zip(calls, [timing["first_s"], *timing["warm_all_s"]], strict=True)
+    ]
     status = {s.name: int(np.sum(res.status == s)) for s in fit.FitStatus}
     rms = joint_rms(res.rms_deg)
     design = joint_rms(res.design_rms_deg)
@@ -508,6 +528,11 @@ def main(argv=None) -> int:
         f" compile {timing['compile_s']:.2f} s"
         f" -> {fmt(cpg['targets_per_s'])} targets/s ({fmt(cpg['s_per_target'])} s/target)"
     )
+    for label, p in zip(("first call", "first warm call"), timing["phases_s"][:2], strict=True):
+        print(
+            f"  {label}: {p['to_first_chunk']:.2f} s to the end of the first chunk (the start's search, compilation,"
+            f" one chunk), chunks {min(p['chunks']):.2f}-{max(p['chunks']):.2f} s, {p['after']:.2f} s after the last"
+        )
     print(
         f"  converged {cpg['converged_fraction']:.1%} ({', '.join(f'{k} {v}' for k, v in status.items())});"
         f" steady-state RMS median {fmt(cpg['median_rms_deg'] or float('nan'))} deg"

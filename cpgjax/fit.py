@@ -39,6 +39,7 @@ import dataclasses
 import enum
 import math
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import equinox as eqx
 import jax
@@ -145,7 +146,8 @@ class FitConfig:
     ``remat``: in reverse mode, recompute each RK4 step in the backward pass
     (``jax.checkpoint``) instead of storing its intermediates: the loop then stacks only the
     states, 5 arrays per step for the paper model instead of 314, at one more step's arithmetic
-    backward; the same gradient.
+    backward; the same gradient. On by default: on one H200 it took 1000 targets' 1500 steps from
+    55.7 to 17.4 s (warm), and on a CPU it makes no difference beyond the run-to-run spread.
     """
 
     samples: int = 128
@@ -163,7 +165,7 @@ class FitConfig:
     unroll: int = 1
     segments: int = 1
     gradient: str = "reverse"
-    remat: bool = False
+    remat: bool = True
 
     def __post_init__(self):
         if not isinstance(self.remat, bool):
@@ -616,6 +618,25 @@ def _optimizer(config: FitConfig) -> optax.GradientTransformation:
     return optax.adam(schedule)
 
 
+def _like(shapes):
+    """Zeros of the shapes and dtypes of ``shapes`` (:func:`jax.eval_shape`'s), for lowering a
+    jitted function ahead of the arguments it will get. (Jit's cache also tells a weakly typed
+    array from another of its dtype; the fit's variables and optimiser state have none.)"""
+    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+
+def _compile_aside(pool: ThreadPoolExecutor, fn, *args) -> Future:
+    """Lower the jitted ``fn`` for ``args`` in this thread (under its JAX settings: default device,
+    x64) and compile it in ``pool``'s. XLA compiles without Python's lock, so this runs beside
+    whatever this thread does next, and a call of ``fn`` on arguments like ``args`` then finds
+    the executable in jit's cache. Wait for the future before that call, or it compiles again."""
+    return pool.submit(fn.lower(*args).compile)
+
+
+def _lanes(u) -> int:
+    return jax.tree.leaves(u)[0].shape[0]
+
+
 @eqx.filter_jit
 def _begin(loss: Callable, u, template, problems, config: FitConfig):
     """The optimiser's state and the loss of every lane at the start (one compiled call)."""
@@ -646,6 +667,23 @@ def _run_chunk(loss: Callable, u, opt_state, bad, template, problem, config: Fit
     return map_batch(jax.vmap(one), mesh, u, opt_state, bad, template, problem)
 
 
+def precompile(
+    pool: ThreadPoolExecutor, loss: Callable, u, template, problems, config: FitConfig, mesh: Mesh | None = None
+) -> tuple[Future, ...]:
+    """Start compiling :func:`minimise`'s two jitted pieces in ``pool`` for variables shaped and
+    typed like ``u`` (a stand-in for the start that is still being computed) and these
+    ``template`` and ``problems``. Pass the futures as :func:`minimise`'s ``compiling``: the
+    optimiser's loop then compiles while this thread finds the start (a GPU's fit spends as long
+    compiling as iterating: ``benchmarks/README.md``)."""
+    opt_state = _like(jax.eval_shape(lambda u: _begin(loss, u, template, problems, config)[0], u))
+    bad = jnp.zeros(_lanes(u), bool)
+    length = config.steps // config.chunks
+    return (
+        _compile_aside(pool, _begin, loss, u, template, problems, config),
+        _compile_aside(pool, _run_chunk, loss, u, opt_state, bad, template, problems, config, length, mesh),
+    )
+
+
 def minimise(
     loss: Callable,
     u,
@@ -654,6 +692,7 @@ def minimise(
     config: FitConfig,
     progress: Callable[[int, int], None] | None = None,
     mesh: Mesh | None = None,
+    compiling: Sequence[Future] = (),
 ) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
     """The fitting engine's optimiser: Adam (:class:`FitConfig`'s schedule) on every lane of a
     batch at once. ``loss(u, template, problem, config)`` is one lane's scalar loss of the
@@ -661,6 +700,7 @@ def minimise(
     ``problem``; ``u``, ``template`` and ``problems`` carry a leading batch axis. Runs
     ``config.steps`` iterations in ``config.chunks`` jitted pieces (``progress(done, total)``
     after each). A lane whose loss or gradient turns non-finite stops there, the others go on.
+    ``compiling``: :func:`precompile`'s futures, waited for before the first piece runs.
 
     Returns the final ``u``, the loss history ``(B, chunks + 1)`` (start, then the end of each
     chunk), the iterations with a finite loss per lane, and the plateau flag of
@@ -668,8 +708,10 @@ def minimise(
     last fifth of the chunks). With ``mesh`` (:func:`cpgjax.sharding.batch_mesh`), the lanes
     are split over its devices.
     """
+    for future in compiling:
+        future.result()
     opt_state, first = _begin(loss, u, template, problems, config)
-    bad = jnp.zeros(jax.tree.leaves(u)[0].shape[0], bool)
+    bad = jnp.zeros(_lanes(u), bool)
     length = config.steps // config.chunks
     history = [np.asarray(first)]
     iterations = np.zeros(bad.shape[0], int)  # steps with a finite loss: a failing lane stops early
@@ -785,12 +827,9 @@ def _cycle_errors(cycle, problems: _Problem) -> tuple[Array, Array, Array]:
 
 
 @eqx.filter_jit
-def _start_variables(template, start, y0: Array, periods: Array, problems: _Problem, config: FitConfig) -> dict:
-    """The optimiser's variables at the design's limit cycle (its own state and period where no
-    cycle was found); with segments, their starts on the orbit from there."""
-    found = jnp.isfinite(start.period)
-    y = jnp.where(found[:, None, None], start.state, y0)
-    period = jnp.where(found, start.period, periods)
+def _start_variables(template, y: Array, period: Array, problems: _Problem, config: FitConfig) -> dict:
+    """The optimiser's variables at the states ``y`` and periods ``period``; with segments,
+    their starts on the orbit from there."""
     u = jax.vmap(_encode)(template, y, period, problems)
     if config.segments > 1:
         m = config.samples // config.segments
@@ -838,21 +877,37 @@ def fit(
     template = stack([m.network for m in models])
     y0 = jnp.asarray(np.stack([m.y0 for m in models]))
     periods = jnp.asarray([m.period for m in models])
-    # the loss is taken after transients: start from the design's own limit cycle
-    start = _cycles(template, y0, periods, config, mesh)
-    found = np.isfinite(np.asarray(start.period))
-    fallback = np.abs(np.asarray(y0)) + 1.0
-    scale = np.where(found[:, None, None], np.asarray(start.scale), fallback)
     curves = [_curves(t, joints, config.samples) for t in targets]
-    problems = stack([_problem(m, c, scale[i]) for i, (m, c) in enumerate(zip(models, curves, strict=True))])
-    design_rms, design_cycles, _ = jax.tree.map(np.asarray, _cycle_errors(start, problems))
-    u = _start_variables(template, start, y0, periods, problems, config)
-    u, history, iterations, plateau = minimise(_loss, u, template, problems, config, progress, mesh)
-    net, y_fit, period = _decode_batch(u, template, problems)
-    cycle = _cycles(net, y_fit, period, config, mesh)
-    rms, cycles, multiplier = jax.tree.map(np.asarray, _cycle_errors(cycle, problems))
-    cycle_period = np.asarray(cycle.period)
-    fit_mse = _fit_errors(net, y_fit, period, problems, config.samples, mesh)
+    fallback = np.abs(np.asarray(y0)) + 1.0  # the state scale of a lane whose design has no cycle
+    problems = stack([_problem(m, c, fallback[i]) for i, (m, c) in enumerate(zip(models, curves, strict=True))])
+    # the design's state and period stand in for the start (the design's limit cycle, found
+    # next): the optimiser's loop and the final check compile beside that search
+    u = _start_variables(template, y0, periods, problems, config)
+    with ThreadPoolExecutor(1) as pool:
+        compiling = precompile(pool, _loss, u, template, problems, config, mesh)
+        checking = _compile_aside(
+            pool,
+            _fit_errors,
+            *_like(jax.eval_shape(_decode_batch, u, template, problems)),
+            problems,
+            config.samples,
+            mesh,
+        )
+        # the loss is taken after transients: start from the design's own limit cycle
+        start = _cycles(template, y0, periods, config, mesh)
+        found = np.isfinite(np.asarray(start.period))
+        scale = np.where(found[:, None, None], np.asarray(start.scale), fallback)
+        problems = eqx.tree_at(lambda p: p.state_scale, problems, jnp.asarray(scale))
+        design_rms, design_cycles, _ = jax.tree.map(np.asarray, _cycle_errors(start, problems))
+        y = jnp.where(found[:, None, None], start.state, y0)
+        u = _start_variables(template, y, jnp.where(found, start.period, periods), problems, config)
+        u, history, iterations, plateau = minimise(_loss, u, template, problems, config, progress, mesh, compiling)
+        net, y_fit, period = _decode_batch(u, template, problems)
+        cycle = _cycles(net, y_fit, period, config, mesh)
+        rms, cycles, multiplier = jax.tree.map(np.asarray, _cycle_errors(cycle, problems))
+        cycle_period = np.asarray(cycle.period)
+        checking.result()
+        fit_mse = _fit_errors(net, y_fit, period, problems, config.samples, mesh)
     target_period = np.asarray(periods)
     status, reasons = _status(
         history, plateau, iterations, rms, design_rms, cycle_period, target_period, multiplier, config

@@ -170,9 +170,8 @@ def test_segments_shoot_the_same_orbit_in_pieces(x64):
     )
     u = F._start_variables(
         jax.tree.map(lambda x: jnp.asarray(x)[None], net),
-        cycle,
-        y0[None],
-        jnp.asarray([model.period]),
+        jnp.asarray(cycle.state, jnp.float64),
+        jnp.asarray(cycle.period, jnp.float64),
         jax.tree.map(lambda x: jnp.asarray(x)[None], problem),
         config,
     )
@@ -180,6 +179,21 @@ def test_segments_shoot_the_same_orbit_in_pieces(x64):
     state, period = jnp.asarray(cycle.state[0], jnp.float64), float(cycle.period[0])
     on_cycle = np.asarray(F._states(net, state.reshape(-1), period / 64, 48)).reshape((49,) + y0.shape)
     np.testing.assert_allclose(np.asarray(u["starts"][0]) * problem.state_scale, on_cycle[16::16], rtol=1e-6)
+
+
+def test_the_loop_compiles_beside_the_start_search(monkeypatch, caplog):
+    """fit lowers the optimiser's loop, its first loss and the final check for the design's
+    variables, and compiles them in another thread while it finds the start: this thread then
+    finds them in jit's cache. (A stand-in of other types, a weakly typed leaf for one, would make
+    this thread compile them again.)"""
+    model = F.extended_model(sine_target("start", 15.0, 0.0, 1.0), harmonics=2)
+    config = dataclasses.replace(SMALL, steps=4, settle_periods=2)
+    caplog.set_level("WARNING")
+    with jax.log_compiles(True):  # thread-local: the other thread's compilations are not logged
+        F.fit(model, sine_target("truth", 20.0, 5.0, 1.2), config=config)
+    here = [r.getMessage() for r in caplog.records if "XLA compilation of" in r.getMessage()]
+    assert any("_find" in m for m in here), here  # what this thread compiles itself is logged
+    assert not [m for m in here if any(f"jit({f})" in m for f in ("_begin", "_run_chunk", "_fit_errors"))], here
 
 
 @pytest.mark.slow  # 56 s of CPU (2-core machine, shared)

@@ -139,8 +139,12 @@ def test_sharded_batch_fit_equals_the_single_device_fit(mesh):
     np.testing.assert_array_equal(split.status, alone.status)
     np.testing.assert_array_equal(split.iterations, alone.iterations)
     assert alone.status[2] != F.FitStatus.CONVERGED and np.all(np.isfinite(alone.rms_deg[:2]))
+    np.testing.assert_allclose(split.design_rms_deg, alone.design_rms_deg, rtol=1e-5, atol=1e-6)
+    # the backward pass recomputes each RK4 step (FitConfig.remat), which the partitioner fuses
+    # otherwise than the one-device compiler: float32 rounding, grown over 40 Adam steps to 2e-3
+    # of a 0.03 deg residual (CPU, JAX 0.10)
     for key in ("rms_deg", "loss", "y0", "period", "history"):
-        np.testing.assert_allclose(getattr(split, key), getattr(alone, key), rtol=1e-4, atol=1e-5, err_msg=key)
+        np.testing.assert_allclose(getattr(split, key), getattr(alone, key), rtol=5e-3, atol=1e-4, err_msg=key)
 
 
 def test_the_batch_commands_check_their_device_options(capsys):
