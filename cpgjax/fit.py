@@ -73,6 +73,7 @@ __all__ = [
     "minimise",
     "model_class_bound",
     "paper_model",
+    "precompile",
     "transition",
 ]
 
