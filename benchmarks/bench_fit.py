@@ -443,7 +443,7 @@ def phases(marks: list[float], total: float) -> dict:
     up to the end of the first chunk, each later chunk, and the final check after the last."""
     return {
         "to_first_chunk": marks[1] - marks[0],
-        "chunks": np.diff(marks[1:]).tolist() or [0.0],
+        "chunks": np.diff(marks[1:]).tolist(),
         "after": marks[0] + total - marks[-1],
     }
 
@@ -529,9 +529,10 @@ def main(argv=None) -> int:
         f" -> {fmt(cpg['targets_per_s'])} targets/s ({fmt(cpg['s_per_target'])} s/target)"
     )
     for label, p in zip(("first call", "first warm call"), timing["phases_s"][:2], strict=True):
+        later = f"later chunks {min(p['chunks']):.2f}-{max(p['chunks']):.2f} s, " if p["chunks"] else ""
         print(
             f"  {label}: {p['to_first_chunk']:.2f} s to the end of the first chunk (the start's search, compilation,"
-            f" one chunk), chunks {min(p['chunks']):.2f}-{max(p['chunks']):.2f} s, {p['after']:.2f} s after the last"
+            f" one chunk), {later}{p['after']:.2f} s after the last"
         )
     print(
         f"  converged {cpg['converged_fraction']:.1%} ({', '.join(f'{k} {v}' for k, v in status.items())});"

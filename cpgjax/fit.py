@@ -676,7 +676,7 @@ def precompile(
     ``template`` and ``problems``. Pass the futures as :func:`minimise`'s ``compiling``: the
     optimiser's loop then compiles while this thread finds the start (a GPU's fit spends as long
     compiling as iterating: ``benchmarks/README.md``)."""
-    opt_state = _like(jax.eval_shape(lambda u: _begin(loss, u, template, problems, config)[0], u))
+    opt_state = _like(jax.eval_shape(jax.vmap(_optimizer(config).init), u))  # _begin's, without tracing the loss
     bad = jnp.zeros(_lanes(u), bool)
     length = config.steps // config.chunks
     return (

@@ -181,7 +181,7 @@ def test_segments_shoot_the_same_orbit_in_pieces(x64):
     np.testing.assert_allclose(np.asarray(u["starts"][0]) * problem.state_scale, on_cycle[16::16], rtol=1e-6)
 
 
-def test_the_loop_compiles_beside_the_start_search(monkeypatch, caplog):
+def test_the_loop_compiles_beside_the_start_search(caplog):
     """fit lowers the optimiser's loop, its first loss and the final check for the design's
     variables, and compiles them in another thread while it finds the start: this thread then
     finds them in jit's cache. (A stand-in of other types, a weakly typed leaf for one, would make
